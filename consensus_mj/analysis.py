@@ -1,0 +1,257 @@
+"""Stability conditions of the paper: Lemma 2, Theorem 4, Lemma 7, Theta.
+
+Plain numpy/scipy. Eigenvalues of ``L_bar`` are computed densely (n up to a
+few thousand is fine for an analysis).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import place_poles
+
+from .exosystem import obsv
+from .topology import Graph
+
+__all__ = [
+    "pinned_laplacian_eigenvalues",
+    "theorem4_bound",
+    "paper_quoted_bound",
+    "tracking_poles",
+    "theta_matrix",
+    "theta_eigenvalues",
+    "spectral_abscissa",
+    "is_observable",
+    "observer_poles",
+    "lemma7_symmetric_eigenvalues",
+    "place_observer",
+    "mode_report",
+    "observer_report",
+]
+
+# Eigenvalues with |Im| below this are treated as real (no bound from them).
+_IMAG_TOL = 1e-9
+
+
+def pinned_laplacian_eigenvalues(graph: Graph) -> np.ndarray:
+    """Eigenvalues of ``L_bar = L + B``, sorted by real then imaginary part."""
+    eig = np.linalg.eigvals(graph.pinned_laplacian.toarray())
+    return eig[np.lexsort((eig.imag, eig.real))]
+
+
+def theorem4_bound(eigenvalues: np.ndarray) -> float:
+    """Exact gain bound (10): ``min a |lambda|^2 / b^2`` over ``b != 0``.
+
+    ``s^2 + lambda s + gamma lambda`` (16) is Hurwitz iff ``gamma`` is below
+    this (NOTES.md, Theorem 4). Real eigenvalues give no bound.
+
+    Parameters
+    ----------
+    eigenvalues : ndarray of complex, shape (n,)
+        Eigenvalues of ``L_bar`` (all with positive real part).
+
+    Returns
+    -------
+    float
+        ``inf`` when every eigenvalue is real.
+    """
+    lam = np.asarray(eigenvalues, dtype=complex)
+    complex_ones = lam[np.abs(lam.imag) > _IMAG_TOL]
+    if complex_ones.size == 0:
+        return float("inf")
+    a, b = complex_ones.real, complex_ones.imag
+    return float(np.min(a * np.abs(complex_ones) ** 2 / b**2))
+
+
+def paper_quoted_bound(eigenvalues: np.ndarray) -> float:
+    """The form the paper's example evaluates: ``min Re / Im^2`` (NOTES item 5).
+
+    It drops the ``|lambda|^2`` factor of (10) and is therefore conservative
+    whenever ``|lambda| > 1``.
+    """
+    lam = np.asarray(eigenvalues, dtype=complex)
+    complex_ones = lam[np.abs(lam.imag) > _IMAG_TOL]
+    if complex_ones.size == 0:
+        return float("inf")
+    return float(np.min(complex_ones.real / complex_ones.imag**2))
+
+
+def tracking_poles(eigenvalues: np.ndarray, gamma: float) -> np.ndarray:
+    """Roots of ``s^2 + lambda s + gamma lambda`` for each ``lambda``, eq. (16).
+
+    Returns
+    -------
+    ndarray of complex, shape (2 n,)
+        The spectrum of ``[[-L_bar, I], [-gamma L_bar, 0]]`` (14).
+    """
+    lam = np.asarray(eigenvalues, dtype=complex)
+    root = np.sqrt(lam**2 - 4.0 * gamma * lam)
+    return np.concatenate([(-lam + root) / 2.0, (-lam - root) / 2.0])
+
+
+def theta_matrix(graph: Graph, gamma: float, W: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Closed-loop matrix Theta of (31)/(36), dense, shape (2n + mn, 2n + mn).
+
+    State order ``[delta, v_tilde, e]`` with ``e`` agent-major
+    (``e = [e_1; ...; e_n]``, each of length m), ``Psi = I_n kron C`` and
+    ``Omega = I_n kron (W + K C)``.
+    """
+    n = graph.n_agents
+    W = np.asarray(W, dtype=float)
+    C = np.asarray(C, dtype=float).reshape(1, -1)
+    K = np.asarray(K, dtype=float).reshape(-1, 1)
+    m = W.shape[0]
+    Lbar = graph.pinned_laplacian.toarray()
+    theta = np.zeros((2 * n + m * n, 2 * n + m * n))
+    theta[:n, :n] = -Lbar
+    theta[:n, n : 2 * n] = np.eye(n)
+    theta[:n, 2 * n :] = np.kron(np.eye(n), C)
+    theta[n : 2 * n, :n] = -gamma * Lbar
+    theta[2 * n :, 2 * n :] = np.kron(np.eye(n), W + K @ C)
+    return theta
+
+
+def theta_eigenvalues(eigenvalues: np.ndarray, gamma: float, W: np.ndarray, C: np.ndarray, K: np.ndarray, n_agents: int) -> np.ndarray:
+    """Spectrum of Theta (31) from its block-triangular structure (32)-(33).
+
+    ``eig(Theta) = tracking_poles(eig(L_bar), gamma)`` plus ``n`` copies of
+    ``eig(W + K C)``; no (2n + mn)-sized matrix is formed.
+    """
+    return np.concatenate(
+        [tracking_poles(eigenvalues, gamma), np.tile(observer_poles(W, C, K), n_agents)]
+    )
+
+
+def spectral_abscissa(eigenvalues: np.ndarray) -> float:
+    """``max Re(lambda)``."""
+    return float(np.max(np.real(eigenvalues)))
+
+
+def is_observable(W: np.ndarray, C: np.ndarray) -> bool:
+    """``(W, C)`` observable: the observability matrix has full rank m."""
+    W = np.asarray(W, dtype=float)
+    return bool(np.linalg.matrix_rank(obsv(W, C)) == W.shape[0])
+
+
+def observer_poles(W: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Eigenvalues of ``W + K C``, the error dynamics (24)."""
+    F = np.asarray(W, dtype=float) + np.outer(np.asarray(K, dtype=float).reshape(-1), np.asarray(C, dtype=float).reshape(-1))
+    eig = np.linalg.eigvals(F)
+    return eig[np.lexsort((eig.imag, eig.real))]
+
+
+def lemma7_symmetric_eigenvalues(W: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Eigenvalues of the symmetric part of ``W + K C``: the literal test of (25).
+
+    (25) asks ``W + K C`` to be negative definite; NOTES.md item 3 shows the
+    paper's own gain fails it while being Hurwitz, which is what (24) needs.
+    """
+    F = np.asarray(W, dtype=float) + np.outer(np.asarray(K, dtype=float).reshape(-1), np.asarray(C, dtype=float).reshape(-1))
+    return np.linalg.eigvalsh((F + F.T) / 2.0)
+
+
+def place_observer(W: np.ndarray, C: np.ndarray, poles: np.ndarray) -> np.ndarray:
+    """Observer gain ``K`` with ``eig(W + K C) = poles`` (pole placement on the dual).
+
+    ``place_poles(W^T, C^T, poles)`` returns ``G`` with
+    ``eig(W^T - C^T G) = poles``; then ``K = -G^T``.
+
+    Parameters
+    ----------
+    W : ndarray, shape (m, m)
+    C : ndarray, shape (m,)
+    poles : ndarray, shape (m,)
+        Distinct (single output), closed under conjugation.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+    """
+    W = np.asarray(W, dtype=float)
+    C = np.asarray(C, dtype=float).reshape(1, -1)
+    result = place_poles(W.T, C.T, np.asarray(poles))
+    return -np.asarray(result.gain_matrix).reshape(-1)
+
+
+def mode_report(graph: Graph, gamma: float) -> dict:
+    """Lemma 2 and Theorem 4 facts for one topology mode (JSON-ready)."""
+    eig = pinned_laplacian_eigenvalues(graph)
+    poles = tracking_poles(eig, gamma)
+    return {
+        "name": graph.name,
+        "eigenvalues_Lbar": [[float(z.real), float(z.imag)] for z in eig],
+        "leader_reaches_all": graph.unreachable().size == 0,
+        "unreachable_agents": [int(i) + 1 for i in graph.unreachable()],
+        "theorem4_bound_exact": theorem4_bound(eig),
+        "theorem4_bound_paper_form": paper_quoted_bound(eig),
+        "gamma_within_bound": bool(gamma < theorem4_bound(eig)),
+        "tracking_spectral_abscissa": spectral_abscissa(poles),
+    }
+
+
+def observer_report(W: np.ndarray, C: np.ndarray, K: np.ndarray) -> dict:
+    """Observability and Lemma 7 facts (JSON-ready)."""
+    poles = observer_poles(W, C, K)
+    sym = lemma7_symmetric_eigenvalues(W, C, K)
+    return {
+        "observable": is_observable(W, C),
+        "K": [float(k) for k in np.asarray(K).reshape(-1)],
+        "poles": [[float(z.real), float(z.imag)] for z in poles],
+        "hurwitz": bool(np.all(poles.real < 0)),
+        "lemma7_symmetric_part_eigenvalues": [float(s) for s in sym],
+        "lemma7_negative_definite": bool(np.all(sym < 0)),
+    }
+
+
+def analyze_setup(setup) -> dict:
+    """Every check of ``consensus-mj analyze`` for a realized scenario (JSON-ready).
+
+    Per topology mode: eig(L_bar), Lemma 2 reachability, the exact bound
+    (10) and the paper's quoted form, and the spectral abscissa of Theta
+    (31)/(36) (from (32)-(33); with the observer off, of (14) alone). Then
+    observability, observer poles (Lemma 7, Hurwitz) and the literal
+    negative-definiteness test of (25), and a one-line verdict.
+    """
+    s = setup.scenario
+    used = sorted(set(int(m) for m in setup.schedule.sequence))
+    observer = observer_report(s.W, s.C, s.K) if s.observer else None
+    modes = []
+    for index, graph in enumerate(setup.graphs):
+        report = mode_report(graph, s.gamma)
+        report["used"] = index in used
+        abscissa = report["tracking_spectral_abscissa"]
+        if observer is not None:
+            abscissa = max(abscissa, max(p[0] for p in observer["poles"]))
+        report["theta_spectral_abscissa"] = abscissa
+        modes.append(report)
+    active = [m for m in modes if m["used"]]
+    bound = min(m["theorem4_bound_exact"] for m in active)
+    paper = min(m["theorem4_bound_paper_form"] for m in active)
+    problems = []
+    if not all(m["leader_reaches_all"] for m in active):
+        problems.append("some agent is not reachable from the leader")
+    if not s.gamma < bound:
+        problems.append(f"gamma = {s.gamma:g} is not below the exact Theorem 4 bound {bound:.4g}")
+    if observer is not None and not observer["hurwitz"]:
+        problems.append("W + K C is not Hurwitz")
+    if problems:
+        verdict = "UNPROVEN: " + "; ".join(problems)
+    else:
+        verdict = f"proven: gamma = {s.gamma:g} < {bound:.4g} (exact bound (10)) in every mode used"
+        verdict += ", W + K C Hurwitz" if observer is not None else ", no observer"
+        if len(active) > 1:
+            verdict += "; switching: each mode stable (Theorem 9 assumes this suffices, NOTES.md item 6)"
+    return {
+        "scenario": s.name,
+        "agents": s.n_agents,
+        "axes": list(s.axes),
+        "gamma": s.gamma,
+        "modes": modes,
+        "theorem4_bound_exact": bound,
+        "theorem4_bound_paper_form": paper,
+        "observer": observer,
+        "observer_poles_requested": (
+            None if s.observer_poles is None else [[float(z.real), float(z.imag)] for z in s.observer_poles]
+        ),
+        "proven": not problems,
+        "verdict": verdict,
+    }

@@ -1,0 +1,238 @@
+"""The ``consensus-mj`` command: ``run`` and ``analyze``.
+
+Exit status: 0 done, 2 bad input (one line on stderr, nothing written),
+3 the run diverged, 130 / 143 interrupted by SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import analysis
+from .api import apply_overrides, make_plant
+from .loop import Interrupted, RunResult, run_loop
+from .outputs import OutputError, prepare_run_dir, write_json, write_npz
+from .scenario import PLANT_KINDS, ScenarioError, load_scenario
+
+__all__ = ["main"]
+
+DEFAULT_SCENARIO = "paper-case2-dobc"
+EXIT_BAD_INPUT = 2
+EXIT_DIVERGED = 3
+EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors."""
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse API
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="consensus-mj", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="simulate a scenario and write its outputs")
+    run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"path or bundled name (default {DEFAULT_SCENARIO})")
+    run.add_argument("--plant", choices=PLANT_KINDS, help="override the scenario's plant.kind")
+    run.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>/)")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--duration", type=float, help="override the duration [s] (the evaluation window keeps its fraction)")
+    run.add_argument("--no-dobc", action="store_true", help="run law (7) without the disturbance observer")
+    run.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    run.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
+
+    ana = sub.add_parser("analyze", help="print the paper's stability conditions for a scenario")
+    ana.add_argument("scenario", help="path or bundled name")
+    ana.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    ana.add_argument("--seed", type=int, help="override the scenario's seed (generated graphs)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "analyze":
+            return _analyze(args)
+        return _run(args)
+    except (ScenarioError, OutputError) as error:
+        print(f"consensus-mj: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        # stdout closed early (e.g. piped into head): not an error of ours.
+        sys.stderr.close()
+        return 0
+
+
+# ------------------------------------------------------------------ analyze --
+
+
+def _fmt_complex(z: list[float]) -> str:
+    re, im = z
+    return f"{re:.4g}" if abs(im) < 1e-9 else f"{re:.4g}{'+' if im > 0 else '-'}{abs(im):.4g}j"
+
+
+def _fmt_bound(value: float) -> str:
+    return "none (all real)" if math.isinf(value) else f"{value:.3f}"
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _analyze(args) -> int:
+    scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed)
+    setup = scenario.realize(allow_unproven=True)
+    report = analysis.analyze_setup(setup)
+    if args.json:
+        print(json.dumps(_json_safe(report), indent=2))
+        return 0
+    print(f"scenario {report['scenario']}: {report['agents']} agents, axes {', '.join(report['axes'])}, gamma = {report['gamma']:g}")
+    print(f"{'mode':<6} {'reach':<6} {'bound (10) exact':>16} {'paper form':>11} {'Theta abscissa':>15}  eig(L + B)")
+    for mode in report["modes"]:
+        eig = mode["eigenvalues_Lbar"]
+        shown = ", ".join(_fmt_complex(z) for z in eig[:6]) + (f", ... ({len(eig)} in all)" if len(eig) > 6 else "")
+        print(
+            f"{mode['name']:<6} {'yes' if mode['leader_reaches_all'] else 'NO':<6} "
+            f"{_fmt_bound(mode['theorem4_bound_exact']):>16} {_fmt_bound(mode['theorem4_bound_paper_form']):>11} "
+            f"{mode['theta_spectral_abscissa']:>15.4f}  {shown}{'' if mode['used'] else '  (not used)'}"
+        )
+    print(
+        f"Theorem 4: gamma < {_fmt_bound(report['theorem4_bound_exact'])} (exact (10)); "
+        f"the paper's quoted form gives {_fmt_bound(report['theorem4_bound_paper_form'])}"
+    )
+    obs = report["observer"]
+    if obs is None:
+        print("observer: off (law (7), dhat = 0)")
+    else:
+        poles = ", ".join(_fmt_complex(p) for p in obs["poles"])
+        sym = ", ".join(f"{v:.4g}" for v in obs["lemma7_symmetric_part_eigenvalues"])
+        placed = " (placed at the requested poles)" if report["observer_poles_requested"] else ""
+        print(
+            f"observer: (W, C) observable: {'yes' if obs['observable'] else 'NO'}; "
+            f"K = [{', '.join(f'{k:.6g}' for k in obs['K'])}]{placed}; "
+            f"eig(W + K C) = {poles}: {'Hurwitz' if obs['hurwitz'] else 'NOT Hurwitz'}"
+        )
+        print(
+            f"Lemma 7 read literally (25): symmetric part of W + K C has eigenvalues {sym}: "
+            f"{'negative definite' if obs['lemma7_negative_definite'] else 'not negative definite'}"
+            " (Hurwitz is what (24) needs; NOTES.md item 3)"
+        )
+    print(f"verdict: {report['verdict']}")
+    return 0
+
+
+# ---------------------------------------------------------------------- run --
+
+
+def _on_signal(signum, _frame):
+    raise Interrupted(signal.Signals(signum).name)
+
+
+def _run(args) -> int:
+    scenario = apply_overrides(
+        load_scenario(args.scenario), seed=args.seed, duration=args.duration, dobc=not args.no_dobc
+    )
+    setup = scenario.realize(allow_unproven=args.allow_unproven)
+    kind = args.plant or scenario.plant.kind
+    plant = make_plant(setup, kind)
+    out = prepare_run_dir(args.out or Path("runs") / scenario.name, force=args.force)
+
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        result = run_loop(setup, plant, dobc=scenario.observer)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    # Writing is short and atomic; a second signal here is not caught as Interrupted.
+    metrics = run_metrics(setup, result)
+    write_npz(out / "trajectory.npz", result.arrays())
+    write_json(out / "metrics.json", metrics)
+    _print_summary(metrics, result, out)
+    if result.status == "diverged":
+        return EXIT_DIVERGED
+    if result.status == "interrupted":
+        return EXIT_SIGNAL.get(result.interrupted_by, 130)
+    return 0
+
+
+def run_metrics(setup, result: RunResult) -> dict:
+    """``metrics.json`` content for a run."""
+    s = setup.scenario
+    real_time = result.t[-1] / result.wall_time_s if len(result.t) and result.wall_time_s > 0 else None
+    return _json_safe(
+        {
+            "scenario": s.name,
+            "source": s.source,
+            "plant": result.plant,
+            "dobc": result.dobc,
+            "seed": s.seed,
+            "duration": s.duration,
+            "simulated_time": float(result.t[-1]) if len(result.t) else 0.0,
+            "status": result.status,
+            "transient_s": s.transient,
+            "agents": s.n_agents,
+            "axes": list(s.axes),
+            "gamma": s.gamma,
+            "K": [float(k) for k in s.K],
+            "control_period": s.control_period,
+            "physics_timestep": s.plant.timestep if result.plant == "mujoco" else None,
+            **result.metrics,
+            "wall_time_s": result.wall_time_s,
+            "real_time_factor": real_time,
+            "physics_steps": result.physics_steps,
+            "control_steps": result.control_steps,
+            "events": [{"t": float(t), "text": text} for t, text in result.events],
+        }
+    )
+
+
+def _print_summary(metrics: dict, result: RunResult, out: Path) -> None:
+    tr, dist = metrics["tracking"], metrics["disturbance"]
+    axes = metrics["axes"]
+
+    def num(value, fmt=".4f") -> str:
+        if value is None:
+            return "-"
+        if fmt == ".4f" and 0 < abs(value) < 1e-3:
+            return format(value, ".2e")
+        return format(value, fmt)
+
+    print(
+        f"{metrics['scenario']}: plant {metrics['plant']}, DOBC {'on' if metrics['dobc'] else 'off'}, "
+        f"seed {metrics['seed']}, {metrics['agents']} agents, status {metrics['status']}"
+    )
+    header = f"  {'':<34}{'all':>9}" + "".join(f"{a:>9}" for a in axes)
+    print(header)
+    w = metrics["transient_s"]
+    rows = [
+        (f"rms |x - x0| after {w:g} s [m]", tr["rms_after_transient"], [tr["per_axis"][a]["rms_after_transient"] for a in axes]),
+        ("max |x - x0| at the end [m]", tr["max_abs_final"], [tr["per_axis"][a]["max_abs_final"] for a in axes]),
+        (f"rms |d - dhat| after {w:g} s [m/s]", dist["rms_estimation_error_after_transient"], [dist["per_axis_rms_estimation_error"][a] for a in axes]),
+    ]
+    for label, total, per_axis in rows:
+        print(f"  {label:<34}{num(total):>9}" + "".join(f"{num(v):>9}" for v in per_axis))
+    print(f"  {'settling time (' + format(tr['settling_tolerance'], 'g') + ' m) [s]':<34}{num(tr['settling_time'], '.2f'):>9}")
+    rtf = metrics["real_time_factor"]
+    print(
+        f"  {metrics['control_steps']} control steps, {metrics['physics_steps']} physics steps, "
+        f"wall {metrics['wall_time_s']:.2f} s ({num(rtf, '.0f')}x real time)"
+    )
+    print(f"  wrote {out}/: metrics.json, trajectory.npz")
+    for t, text in result.events:
+        if text.startswith(("diverged", "interrupted")):
+            print(f"  {text} at t = {t:.2f} s")

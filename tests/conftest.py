@@ -1,0 +1,36 @@
+"""Shared fixtures and helpers for the consensus_mj tests."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from consensus_mj import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def paper_setup():
+    """The DOBC paper scenario with its seeded values drawn."""
+    return load_scenario("paper-case2-dobc").realize()
+
+
+def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """Run ``python -m consensus_mj ARGS`` in ``cwd``; capture text output."""
+    return subprocess.run(
+        [sys.executable, "-m", "consensus_mj", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def complex_hurwitz(coefficients: np.ndarray) -> bool:
+    """All roots of a (complex) polynomial strictly in the left half plane."""
+    return bool(np.all(np.roots(coefficients).real < 0))
