@@ -18,7 +18,7 @@ import numpy as np
 from . import analysis
 from .api import apply_overrides, make_plant
 from .loop import Interrupted, RunResult, run_loop
-from .outputs import OutputError, prepare_run_dir, write_json, write_npz
+from .outputs import OutputError, prepare_run_dir, write_json, write_npz, write_text
 from .scenario import PLANT_KINDS, ScenarioError, load_scenario
 
 __all__ = ["main"]
@@ -151,6 +151,12 @@ def _run(args) -> int:
     kind = args.plant or scenario.plant.kind
     plant = make_plant(setup, kind)
     out = prepare_run_dir(args.out or Path("runs") / scenario.name, force=args.force)
+    written = ["metrics.json", "trajectory.npz"]
+    model_xml = getattr(plant, "model_xml", None)
+    if model_xml is not None:
+        # The compiled team as built, so a run can be inspected and reproduced.
+        write_text(out / "model.xml", model_xml)
+        written.append("model.xml")
 
     previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -162,7 +168,7 @@ def _run(args) -> int:
     metrics = run_metrics(setup, result)
     write_npz(out / "trajectory.npz", result.arrays())
     write_json(out / "metrics.json", metrics)
-    _print_summary(metrics, result, out)
+    _print_summary(metrics, result, out, written)
     if result.status == "diverged":
         return EXIT_DIVERGED
     if result.status == "interrupted":
@@ -201,7 +207,7 @@ def run_metrics(setup, result: RunResult) -> dict:
     )
 
 
-def _print_summary(metrics: dict, result: RunResult, out: Path) -> None:
+def _print_summary(metrics: dict, result: RunResult, out: Path, written: list[str]) -> None:
     tr, dist = metrics["tracking"], metrics["disturbance"]
     axes = metrics["axes"]
 
@@ -232,7 +238,7 @@ def _print_summary(metrics: dict, result: RunResult, out: Path) -> None:
         f"  {metrics['control_steps']} control steps, {metrics['physics_steps']} physics steps, "
         f"wall {metrics['wall_time_s']:.2f} s ({num(rtf, '.0f')}x real time)"
     )
-    print(f"  wrote {out}/: metrics.json, trajectory.npz")
+    print(f"  wrote {out}/: {', '.join(written)}")
     for t, text in result.events:
         if text.startswith(("diverged", "interrupted")):
             print(f"  {text} at t = {t:.2f} s")

@@ -254,6 +254,7 @@ class GeneratedTopology:
     modes: int
     extra_edges: int
     pin_gain: float
+    pinned: int = 1
 
 
 @dataclass(frozen=True)
@@ -587,12 +588,15 @@ def _topology(top: _Reader, n_agents: int):
                 topo.fail(f"{topo.key('graphs')}[{g}].name", f"duplicate graph name {graph_name!r}")
         n_modes = len(graphs)
     else:
-        gen = topo.sub("generate", ("modes", "extra_edges", "pin_gain"))
+        gen = topo.sub("generate", ("modes", "extra_edges", "pin_gain", "pinned"))
         generated = GeneratedTopology(
             modes=gen.integer("modes", 1, minimum=1),
             extra_edges=gen.integer("extra_edges", n_agents, minimum=0),
             pin_gain=gen.number("pin_gain", 1.0, positive=True),
+            pinned=gen.integer("pinned", 1, minimum=1),
         )
+        if generated.pinned > n_agents:
+            gen.fail(gen.key("pinned"), f"expected at most {n_agents} pinned agents (agents = {n_agents}), got {generated.pinned}")
         if generated.modes > 64:
             gen.fail(gen.key("modes"), f"expected at most 64 modes, got {generated.modes}")
         names = [f"g{i + 1}" for i in range(generated.modes)]
@@ -799,6 +803,7 @@ def _build_graphs(s: Scenario, rng: np.random.Generator) -> tuple[Graph, ...]:
                 extra_edges=s.generated.extra_edges,
                 root=int(root),
                 pin_gain=s.generated.pin_gain,
+                n_pinned=s.generated.pinned,
                 name=f"g{i + 1}",
             )
             for i, root in enumerate(roots)

@@ -159,6 +159,7 @@ def random_spanning_graph(
     extra_edges: int,
     root: int = 0,
     pin_gain: float = 1.0,
+    n_pinned: int = 1,
     name: str = "",
 ) -> Graph:
     """A random directed graph with a spanning tree rooted at a pinned agent.
@@ -177,7 +178,9 @@ def random_spanning_graph(
     root : int
         0-based pinned agent; the tree is rooted there.
     pin_gain : float
-        Its pinning gain ``b_root``.
+        Pinning gain of every pinned agent.
+    n_pinned : int
+        Pinned agents: ``root`` plus ``n_pinned - 1`` others drawn at random.
     """
     if n_agents < 1:
         raise ValueError(f"n_agents must be >= 1, got {n_agents}")
@@ -200,6 +203,9 @@ def random_spanning_graph(
                     break
     pinning = np.zeros(n_agents)
     pinning[root] = pin_gain
+    if n_pinned > 1:
+        others = rng.choice(np.delete(np.arange(n_agents), root), size=min(n_pinned, n_agents) - 1, replace=False)
+        pinning[others] = pin_gain
     order_edges = np.lexsort((senders, receivers))
     return Graph(
         n_agents=n_agents,

@@ -143,7 +143,8 @@ def _continuous_run(setup, t_end):
 
 
 def test_sampled_run_converges_to_continuous_solution_at_first_order():
-    scenario = load_scenario("paper-case2-dobc").replace(duration=8.0, switch_period=2.0)
+    scenario = load_scenario("paper-case2-dobc")
+    scenario = scenario.replace(duration=8.0, switch_period=2.0, plant=type(scenario.plant)(kind="ideal"))
     setup = scenario.realize()
     t_ref, x_ref = _continuous_run(setup, 8.0)
     gaps = []

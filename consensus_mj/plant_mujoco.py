@@ -1,0 +1,312 @@
+"""The ``mujoco`` plant: a team of MJCF robots with velocity servos and wind.
+
+This is the only module that imports mujoco.
+
+Physics. Robot ``i`` on axis ``a`` is a mass on a slide joint with a
+velocity servo: ``m q'' = kv (u - q') + f``. The wind force is
+``f = kv d`` with ``d`` the exosystem's disturbance (4), so that an
+infinitely stiff servo (``kv / m -> inf``) gives exactly the paper's plant
+(3) ``q' = u + d``; a finite servo adds a lag
+``q' - u = d - (m / kv) q''`` that the observer sees as part of the
+disturbance (NOTES.md, robots). The force is applied through
+``data.xfrc_applied`` (world frame, at the body's centre of mass) at every
+physics substep, equal to ``kv`` times the exact mean of ``d`` over that
+substep (closed form from the exosystem), so the wind impulse is exact.
+"""
+
+from __future__ import annotations
+
+import copy
+import xml.etree.ElementTree as ET
+
+import mujoco
+import numpy as np
+
+from .colors import LEADER_COLOR, agent_colors
+from .exosystem import expm_and_integral
+from .paths import models_dir
+from .scenario import ScenarioError, Setup
+
+__all__ = ["build_team_xml", "MujocoPlant", "ROBOT_FILES"]
+
+ROBOT_FILES = {"point_mass": "point_mass_robot.xml", "planar": "planar_robot.xml"}
+SLIDE_AXES = ("x", "y")
+# Force limit of the translation servo, as a speed: kv * 25 m/s (above any
+# command of the bundled scenarios; a saturating servo breaks the theory).
+FORCE_LIMIT_SPEED = 25.0
+# Below this commanded speed [m/s] the planar robots keep their heading.
+HEADING_MIN_SPEED = 0.05
+
+
+def _num(value: float) -> str:
+    """Shortest exact text of a float for MJCF."""
+    return repr(float(value))
+
+
+def _rgba(rgb: np.ndarray, alpha: float = 1.0) -> str:
+    r, g, b = (np.asarray(rgb, dtype=float) / 255.0).tolist()
+    return f"{r:.3f} {g:.3f} {b:.3f} {alpha:g}"
+
+
+def build_team_xml(
+    *,
+    robot: str,
+    positions: np.ndarray,
+    kv: float,
+    mass: float,
+    timestep: float,
+    contacts: bool,
+    leader_position: np.ndarray | None = None,
+    frame: tuple[np.ndarray, np.ndarray] | None = None,
+) -> str:
+    """MJCF text of a team: the arena plus one copy of the robot per agent.
+
+    Parameters
+    ----------
+    robot : {"point_mass", "planar"}
+    positions : ndarray, shape (n, 2)
+        Initial (x, y) of each robot [m]; bodies are placed there.
+    kv : float
+        Servo gain [N s/m]. mass : float, robot mass [kg].
+    timestep : float
+        Physics timestep [s].
+    contacts : bool
+        Robot-robot contacts.
+    leader_position : ndarray, shape (2,), optional
+        Initial position of the (mocap, contact-free) leader marker.
+    frame : (low, high) arrays of shape (2,), optional
+        Region the camera should frame (default: the initial positions).
+
+    Returns
+    -------
+    str
+        Names: bodies ``agent_<i>`` (i from 1), joints ``agent_<i>_x``,
+        ``agent_<i>_y`` (and ``agent_<i>_yaw``), actuators ``agent_<i>_vx``,
+        ``agent_<i>_vy`` (and ``agent_<i>_yaw``), the body ``leader``.
+    """
+    if robot not in ROBOT_FILES:
+        raise ValueError(f"robot must be one of {', '.join(ROBOT_FILES)}, got {robot!r}")
+    positions = np.asarray(positions, dtype=float)
+    if positions.ndim != 2 or positions.shape[1] != 2:
+        raise ValueError(f"positions must have shape (n, 2), got {positions.shape}")
+    n = positions.shape[0]
+    arena = ET.parse(models_dir() / "arena.xml").getroot()
+    template = ET.parse(models_dir() / ROBOT_FILES[robot]).getroot()
+    arena.set("model", f"team_{n}_{robot}")
+    arena.find("option").set("timestep", repr(float(timestep)))
+
+    # Robot defaults, with the scenario's kv and force limit.
+    robot_defaults = copy.deepcopy(template.find("default").find("default[@class='robot']"))
+    velocity = robot_defaults.find("velocity")
+    velocity.set("kv", repr(float(kv)))
+    limit = float(kv) * FORCE_LIMIT_SPEED
+    velocity.set("forcerange", f"{_num(-limit)} {_num(limit)}")
+    if contacts:
+        robot_defaults.find("geom").set("contype", "1")
+        robot_defaults.find("geom").set("conaffinity", "1")
+    arena.find("default").append(robot_defaults)
+
+    body_template = template.find("worldbody/body[@name='robot']")
+    inertial = body_template.find("inertial")
+    scale = float(mass) / float(inertial.get("mass"))
+    inertial.set("mass", repr(float(mass)))
+    inertia = np.array(inertial.get("diaginertia").split(), dtype=float) * scale
+    inertial.set("diaginertia", " ".join(f"{v:.6g}" for v in inertia))
+    z0 = float(body_template.get("pos").split()[2])
+    actuator_templates = list(template.find("actuator"))
+
+    worldbody = arena.find("worldbody")
+    actuators = ET.SubElement(arena, "actuator")
+    colors = agent_colors(n)
+    for i in range(n):
+        prefix = f"agent_{i + 1}"
+        body = copy.deepcopy(body_template)
+        for element in body.iter():
+            for attribute in ("name", "joint"):
+                value = element.get(attribute)
+                if value is not None and value.startswith("robot"):
+                    element.set(attribute, prefix + value[len("robot") :])
+        body.set("pos", f"{_num(positions[i, 0])} {_num(positions[i, 1])} {_num(z0)}")
+        body.find("geom[@name='" + prefix + "_shell']").set("rgba", _rgba(colors[i]))
+        worldbody.append(body)
+        for act in actuator_templates:
+            new = copy.deepcopy(act)
+            new.set("name", prefix + act.get("name")[len("robot") :])
+            new.set("joint", prefix + act.get("joint")[len("robot") :])
+            actuators.append(new)
+
+    leader = np.zeros(2) if leader_position is None else np.asarray(leader_position, dtype=float)
+    leader_body = ET.SubElement(worldbody, "body", name="leader", mocap="true", pos=f"{_num(leader[0])} {_num(leader[1])} 0.25")
+    ET.SubElement(leader_body, "geom", name="leader_marker", type="sphere", size="0.09", rgba=_rgba(LEADER_COLOR, 0.9), contype="0", conaffinity="0", group="1")
+
+    low, high = frame if frame is not None else (positions.min(axis=0), positions.max(axis=0))
+    center = (np.asarray(low) + np.asarray(high)) / 2.0
+    extent = max(float(np.max(np.asarray(high) - np.asarray(low))), 2.0)
+    tilt = 0.6  # rad from vertical
+    distance = 1.3 * extent + 1.0
+    camera = worldbody.find("camera[@name='overview']")
+    camera.set("pos", f"{center[0]:.4g} {center[1] - distance * np.sin(tilt):.4g} {distance * np.cos(tilt):.4g}")
+    camera.set("xyaxes", f"1 0 0 0 {np.cos(tilt):.6g} {np.sin(tilt):.6g}")
+
+    ET.indent(arena, space="  ")
+    return ET.tostring(arena, encoding="unicode") + "\n"
+
+
+class MujocoPlant:
+    """MuJoCo team behind the plant interface of :mod:`consensus_mj.loop`.
+
+    Parameters
+    ----------
+    setup : Setup
+        Realized scenario; ``plant.*`` keys choose robot, kv, mass, timestep
+        and contacts.
+
+    Raises
+    ------
+    ScenarioError
+        The control period is not an integer multiple of the timestep, or an
+        axis is not x or y.
+    """
+
+    kind = "mujoco"
+
+    def __init__(self, setup: Setup) -> None:
+        s = setup.scenario
+        config = s.plant
+        if any(axis not in SLIDE_AXES for axis in s.axes):
+            raise ScenarioError(f"{s.source}: axes: the MuJoCo robots move in x and y, got {list(s.axes)}")
+        ratio = s.control_period / config.timestep
+        substeps = int(round(ratio))
+        if substeps < 1 or abs(ratio - substeps) > 1e-9 * ratio:
+            raise ScenarioError(
+                f"{s.source}: controller.control_period: expected an integer multiple of plant.timestep = "
+                f"{config.timestep} s, got {s.control_period} s (ratio {ratio:.6g})"
+            )
+        self.n_agents, self.n_axes = s.n_agents, s.n_axes
+        self.axis_columns = [SLIDE_AXES.index(a) for a in s.axes]
+        origin = np.zeros((s.n_agents, 2))
+        origin[:, self.axis_columns] = setup.initial_positions
+        t_ref = np.linspace(0.0, s.duration, 200)
+        path = np.zeros((200, 2))
+        path[:, self.axis_columns] = setup.reference.position(t_ref)
+        frame = (np.minimum(origin.min(axis=0), path.min(axis=0)), np.maximum(origin.max(axis=0), path.max(axis=0)))
+        leader = path[0]
+        self.model_xml = build_team_xml(
+            robot=config.robot,
+            positions=origin,
+            kv=config.kv,
+            mass=config.mass,
+            timestep=config.timestep,
+            contacts=config.contacts,
+            leader_position=leader,
+            frame=frame,
+        )
+        self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+        self.data = mujoco.MjData(self.model)
+        self.kv = config.kv
+        self.reference = setup.reference
+        self.substeps = substeps
+        self.physics_steps_per_control = substeps
+        self.h = s.control_period
+        self.dt = config.timestep
+        self.exosystem = s.exosystem
+
+        m = self.model
+        name = lambda kind, label: mujoco.mj_name2id(m, kind, label)  # noqa: E731
+        J, A_, B_ = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY
+        agents = range(1, s.n_agents + 1)
+        self.body_ids = np.array([name(B_, f"agent_{i}") for i in agents])
+        self.qpos_index = np.array([[m.jnt_qposadr[name(J, f"agent_{i}_{a}")] for a in s.axes] for i in agents])
+        self.qvel_index = np.array([[m.jnt_dofadr[name(J, f"agent_{i}_{a}")] for a in s.axes] for i in agents])
+        self.ctrl_index = np.array([[name(A_, f"agent_{i}_v{a}") for a in s.axes] for i in agents])
+        self.planar = config.robot == "planar"
+        if self.planar:
+            self.yaw_qpos = np.array([m.jnt_qposadr[name(J, f"agent_{i}_yaw")] for i in agents])
+            self.yaw_ctrl = np.array([name(A_, f"agent_{i}_yaw") for i in agents])
+            self.xy_ctrl = np.array([[name(A_, f"agent_{i}_v{a}") for a in SLIDE_AXES] for i in agents])
+        self.leader_mocap = m.body_mocapid[name(B_, "leader")]
+        self.origin = origin[:, self.axis_columns]
+        # Contiguous agent bodies 1..n allow a slice instead of fancy indexing.
+        self._bodies = (
+            slice(int(self.body_ids[0]), int(self.body_ids[-1]) + 1)
+            if np.array_equal(self.body_ids, np.arange(self.body_ids[0], self.body_ids[0] + s.n_agents))
+            else self.body_ids
+        )
+
+        # Wind: kv times the exact mean of d over each substep j of a hold,
+        # d_mean_j = C Gamma_dt expm(W j dt) xi_k / dt  ->  xi_k @ wind_rows[j].
+        phi_dt, gamma_dt = expm_and_integral(self.exosystem.W, self.dt)
+        rows, power = [], np.eye(self.exosystem.order)
+        for _ in range(substeps):
+            rows.append(power.T @ gamma_dt.T @ self.exosystem.C / self.dt)
+            power = phi_dt @ power
+        self._wind_rows = np.array(rows)  # (S, m)
+        self._hold_transition = power  # expm(W h)
+        self.physics_steps = 0
+        self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+
+    def reset(self, positions: np.ndarray, xi0: np.ndarray) -> None:
+        """Rest at ``positions`` (n, A), exosystem states ``xi0`` (n, A, m)."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.qpos_index] = np.asarray(positions, dtype=float) - self.origin
+        self.data.mocap_pos[self.leader_mocap, self.axis_columns] = self.reference.position(0.0)
+        mujoco.mj_forward(self.model, self.data)
+        self.xi = np.array(xi0, dtype=float, copy=True)
+        self.time = 0.0
+        self.physics_steps = 0
+        self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+
+    def positions(self) -> np.ndarray:
+        """Robot positions from ``qpos``, shape (n, A)."""
+        return self.origin + self.data.qpos[self.qpos_index]
+
+    def velocities(self) -> np.ndarray:
+        """Robot velocities from ``qvel``, shape (n, A)."""
+        return self.data.qvel[self.qvel_index]
+
+    def disturbance(self) -> np.ndarray:
+        """Wind disturbance ``d = C xi`` now, shape (n, A); for recording only."""
+        return self.exosystem.output(self.xi)
+
+    def wind_forces(self) -> np.ndarray:
+        """Forces of the coming hold's substeps, shape (S, n, A) [N]."""
+        return self.kv * np.einsum("nam,sm->sna", self.xi, self._wind_rows)
+
+    def advance(self, u: np.ndarray) -> None:
+        """Hold the velocity commands ``u`` (n, A) for one control period."""
+        d = self.data
+        d.ctrl[self.ctrl_index] = u
+        if self.planar:
+            self._steer()
+        forces = self.wind_forces()
+        columns = self.axis_columns
+        for j in range(self.substeps):
+            d.xfrc_applied[self._bodies, columns] = forces[j]
+            mujoco.mj_step(self.model, d)
+        self.xi = self.xi @ self._hold_transition.T
+        self.time += self.h
+        self.physics_steps += self.substeps
+        d.mocap_pos[self.leader_mocap, columns] = self.reference.position(self.time)
+
+    def _steer(self) -> None:
+        """Point each planar robot's yaw target along its commanded velocity."""
+        d = self.data
+        command = d.ctrl[self.xy_ctrl]
+        speed = np.hypot(command[:, 0], command[:, 1])
+        yaw = d.qpos[self.yaw_qpos]
+        desired = np.arctan2(command[:, 1], command[:, 0])
+        target = yaw + np.angle(np.exp(1j * (desired - yaw)))  # nearest equivalent angle
+        moving = speed > HEADING_MIN_SPEED
+        d.ctrl[self.yaw_ctrl[moving]] = target[moving]
+
+    def warning(self) -> str | None:
+        """A MuJoCo warning raised since the last call, or None."""
+        counts = self.data.warning.number  # one vectorized read of every counter
+        if not np.any(counts > self._warnings):
+            return None
+        new = np.flatnonzero(counts > self._warnings)
+        self._warnings = np.array(counts, dtype=np.int64)
+        if new.size == 0:
+            return None
+        names = [mujoco.mjtWarning(int(i)).name for i in new]
+        return f"MuJoCo warning {', '.join(names)} at t = {self.data.time:.4f} s"

@@ -1,0 +1,207 @@
+"""The MuJoCo plant: models, servo, wind, physics against theory, determinism."""
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from scipy.linalg import expm
+
+from consensus_mj import load_scenario, simulate
+from consensus_mj.cli import main
+from consensus_mj.loop import run_loop
+from consensus_mj.paths import models_dir, scenarios_dir
+from consensus_mj.plant_mujoco import MujocoPlant, build_team_xml
+from consensus_mj.scenario import ScenarioError
+
+BUNDLED = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+NAMED_TYPES = [
+    mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_SITE,
+    mujoco.mjtObj.mjOBJ_CAMERA, mujoco.mjtObj.mjOBJ_LIGHT, mujoco.mjtObj.mjOBJ_MATERIAL, mujoco.mjtObj.mjOBJ_TEXTURE,
+    mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_SENSOR, mujoco.mjtObj.mjOBJ_MESH,
+]
+COUNTS = {"mjOBJ_BODY": "nbody", "mjOBJ_JOINT": "njnt", "mjOBJ_GEOM": "ngeom", "mjOBJ_SITE": "nsite", "mjOBJ_CAMERA": "ncam",
+          "mjOBJ_LIGHT": "nlight", "mjOBJ_MATERIAL": "nmat", "mjOBJ_TEXTURE": "ntex", "mjOBJ_ACTUATOR": "nu",
+          "mjOBJ_SENSOR": "nsensor", "mjOBJ_MESH": "nmesh"}
+
+
+def unnamed_elements(model: mujoco.MjModel) -> list[str]:
+    missing = []
+    for kind in NAMED_TYPES:
+        for i in range(getattr(model, COUNTS[kind.name])):
+            if kind == mujoco.mjtObj.mjOBJ_BODY and i == 0:
+                continue  # the world body
+            if not mujoco.mj_id2name(model, kind, i):
+                missing.append(f"{kind.name}[{i}]")
+    return missing
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in models_dir().glob("*.xml")))
+def test_model_files_compile_with_every_element_named(name):
+    model = mujoco.MjModel.from_xml_path(str(models_dir() / name))
+    assert unnamed_elements(model) == []
+
+
+def test_unnamed_check_catches_an_unnamed_geom():
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='sphere' size='1'/></worldbody></mujoco>")
+    assert unnamed_elements(model) == ["mjOBJ_GEOM[0]"]
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_bundled_scenario_builds_and_steps_one_second(name):
+    scenario = load_scenario(name).replace(duration=1.0)
+    setup = scenario.realize()
+    plant = MujocoPlant(setup)
+    assert unnamed_elements(plant.model) == []
+    assert plant.model.nu == scenario.n_agents * (3 if scenario.plant.robot == "planar" else 2)
+    result = run_loop(setup, plant, dobc=True)
+    assert result.status == "ok", result.events
+    assert plant.warning() is None and np.all(plant.data.warning.number == 0)
+    assert np.all(np.isfinite(plant.data.qpos)) and np.all(np.isfinite(plant.data.qvel))
+    assert plant.physics_steps == 500 and result.control_steps == 100
+    np.testing.assert_allclose(plant.data.time, 1.0, atol=plant.dt / 2)
+
+
+def test_team_of_1000_builds_and_names_agents():
+    xml = build_team_xml(robot="point_mass", positions=np.random.default_rng(0).uniform(-10, 10, (1000, 2)),
+                         kv=200.0, mass=1.0, timestep=0.002, contacts=False)
+    model = mujoco.MjModel.from_xml_string(xml)
+    assert model.nbody == 1002 and model.nu == 2000
+    assert mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, 1999) == "agent_1000_vy"
+    assert unnamed_elements(model) == []
+
+
+def test_control_period_must_be_a_multiple_of_the_timestep():
+    scenario = load_scenario("paper-case2-dobc")
+    with pytest.raises(ScenarioError, match=r"controller.control_period: expected an integer multiple of plant.timestep = 0.003 s, got 0.01 s"):
+        scenario.replace(plant=type(scenario.plant)(kind="mujoco", timestep=0.003))
+
+
+def _single_robot(kv, mass, dt=0.002):
+    xml = build_team_xml(robot="point_mass", positions=np.zeros((1, 2)), kv=kv, mass=mass, timestep=dt, contacts=False)
+    model = mujoco.MjModel.from_xml_string(xml)
+    return model, mujoco.MjData(model)
+
+
+@pytest.mark.parametrize("kv, mass", [(200.0, 1.0), (20.0, 1.0), (50.0, 3.0)])
+def test_servo_reaches_u_plus_f_over_kv(kv, mass):
+    dt, steps, u, f = 0.002, 400, 0.7, 12.0
+    model, data = _single_robot(kv, mass, dt)
+    data.ctrl[0] = u
+    data.xfrc_applied[1, 0] = f
+    mujoco.mj_step(model, data, nstep=steps)
+    steady = u + f / kv
+    # implicitfast treats the servo damping implicitly: the velocity error
+    # shrinks by 1 / (1 + dt kv / m) per step from |0 - steady|.
+    tolerance = abs(steady) * (1.0 / (1.0 + dt * kv / mass)) ** steps + 1e-12
+    assert abs(data.qvel[0] - steady) <= tolerance
+    assert abs(data.qvel[1]) < 1e-12  # nothing leaks onto y
+    # One more step obeys the implicit update exactly.
+    before = data.qvel[0]
+    mujoco.mj_step(model, data)
+    expected = (before + dt / mass * (kv * u + f)) / (1.0 + dt * kv / mass)
+    assert data.qvel[0] == pytest.approx(expected, rel=1e-12)
+
+
+def test_wind_force_lands_on_the_right_body_axis_and_time():
+    scenario = load_scenario("paper-case2-dobc")
+    setup = scenario.realize()
+    plant = MujocoPlant(setup)
+    rng = np.random.default_rng(4)
+    xi0 = rng.normal(size=(4, 2, 2))
+    plant.reset(setup.initial_positions, xi0)
+    plant.advance(np.zeros((4, 2)))
+    plant.advance(np.zeros((4, 2)))  # now at t_k = 0.02 s
+    forces = plant.wind_forces()  # the coming hold [0.02, 0.03): 5 substeps
+    W, C, kv, dt = scenario.W, scenario.C, scenario.plant.kv, scenario.plant.timestep
+    t_k = 0.02
+    for agent, axis, sub in [(0, 0, 0), (2, 1, 3), (3, 0, 4)]:
+        d = lambda t: C @ expm(W * t) @ xi0[agent, axis]  # noqa: E731
+        start = t_k + sub * dt
+        mean = quad(d, start, start + dt, epsabs=1e-13)[0] / dt
+        assert forces[sub, agent, axis] == pytest.approx(kv * mean, rel=1e-9)
+    plant.advance(np.zeros((4, 2)))
+    applied = plant.data.xfrc_applied
+    for agent in range(4):
+        body = mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, f"agent_{agent + 1}")
+        np.testing.assert_allclose(applied[body, :2], forces[-1, agent], rtol=1e-12)
+        np.testing.assert_array_equal(applied[body, 2:], 0.0)  # no z force, no torque
+    leader = mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "leader")
+    np.testing.assert_array_equal(applied[[0, leader]], 0.0)
+    assert plant.data.time == pytest.approx(0.03, abs=1e-12)
+
+
+def test_mujoco_approaches_the_ideal_plant_as_kv_over_m_grows():
+    base = load_scenario("paper-case2-dobc").replace(duration=20.0)
+    ideal = simulate(base, plant="ideal")
+    gaps = {}
+    for ratio in (20.0, 50.0, 200.0):
+        plant = type(base.plant)(kind="mujoco", kv=ratio, mass=1.0, timestep=0.002)
+        run = simulate(base.replace(plant=plant), plant="mujoco")
+        assert run.status == "ok"
+        gaps[ratio] = float(np.sqrt(np.mean((run.x - ideal.x) ** 2)))
+    assert gaps[20.0] > gaps[50.0] > gaps[200.0]
+    # Roughly like m / kv: the lag term (m / kv) q'' of NOTES.md.
+    assert 2.2 < gaps[20.0] / gaps[50.0] < 2.8  # 50 / 20 = 2.5 expected
+    assert 3.5 < gaps[50.0] / gaps[200.0] < 4.5  # 200 / 50 = 4 expected
+
+
+def test_same_seed_gives_bit_identical_mujoco_runs():
+    scenario = load_scenario("paper-case2-dobc").replace(duration=5.0)
+    a, b = simulate(scenario, plant="mujoco"), simulate(scenario, plant="mujoco")
+    for key, value in a.arrays().items():
+        assert np.array_equal(value, b.arrays()[key]), key
+    c = simulate(scenario.replace(seed=2), plant="mujoco")
+    assert not np.array_equal(a.x, c.x)
+
+
+@pytest.fixture(scope="module")
+def paper_mujoco_runs():
+    return {name: simulate(name, plant="mujoco") for name in ("paper-case2-open", "paper-case2-dobc")}
+
+
+def test_dobc_beats_open_loop_on_mujoco(paper_mujoco_runs):
+    dobc = paper_mujoco_runs["paper-case2-dobc"].metrics["tracking"]["rms_after_transient"]
+    open_ = paper_mujoco_runs["paper-case2-open"].metrics["tracking"]["rms_after_transient"]
+    assert dobc * 5 <= open_, (dobc, open_)
+
+
+def test_observer_estimates_the_lumped_disturbance_on_mujoco(paper_mujoco_runs):
+    run = paper_mujoco_runs["paper-case2-dobc"]
+    window = run.t >= 30.0
+    # The observer sees q' - u = d - (m / kv) q'': compare with the measured lumped term.
+    velocity = np.diff(run.x, axis=0) / np.diff(run.t)[:, None, None]
+    lumped = velocity - run.u[:-1]
+    err = lumped[window[:-1]] - run.d_hat[:-1][window[:-1]]
+    wind_err = run.d[window] - run.d_hat[window]
+    assert np.sqrt(np.mean(err**2)) < 0.5 * np.sqrt(np.mean(wind_err**2))
+
+
+def test_swarm_100_runs_and_tracks():
+    run = simulate("swarm-100", plant="mujoco")
+    assert run.status == "ok" and run.x.shape == (6001, 100, 2)
+    assert run.metrics["tracking"]["rms_after_transient"] < 0.05
+    assert run.metrics["tracking"]["settling_time"] is not None
+
+
+def test_default_run_is_mujoco_and_writes_model_xml(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--duration", "2"]) == 0
+    out = tmp_path / "runs" / "paper-case2-dobc"
+    assert json.loads((out / "metrics.json").read_text())["plant"] == "mujoco"
+    model = mujoco.MjModel.from_xml_path(str(out / "model.xml"))
+    assert model.nu == 8 and model.opt.timestep == 0.002
+
+
+def test_divergence_stops_with_exit_3_and_keeps_data(tmp_path):
+    text = (scenarios_dir() / "paper-case2-dobc.toml").read_text().replace("gamma = 2.0", "gamma = 60.0")
+    path = tmp_path / "wild.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--allow-unproven", "--out", str(out)]) == 3
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "diverged"
+    with np.load(out / "trajectory.npz") as data:
+        assert 1 < data["t"].shape[0] < 6001
+        assert np.all(np.isfinite(data["x"]))
