@@ -33,9 +33,16 @@ _IMAG_TOL = 1e-9
 
 
 def pinned_laplacian_eigenvalues(graph: Graph) -> np.ndarray:
-    """Eigenvalues of ``L_bar = L + B``, sorted by real then imaginary part."""
-    eig = np.linalg.eigvals(graph.pinned_laplacian.toarray())
-    return eig[np.lexsort((eig.imag, eig.real))]
+    """Eigenvalues of ``L_bar = L + B``, sorted by real then imaginary part.
+
+    Computed once per graph (dense, O(n^3)) and cached on it.
+    """
+    if "eig" not in graph._cache:
+        eig = np.linalg.eigvals(graph.pinned_laplacian.toarray())
+        eig = eig[np.lexsort((eig.imag, eig.real))]
+        eig.setflags(write=False)
+        graph._cache["eig"] = eig
+    return graph._cache["eig"]
 
 
 def theorem4_bound(eigenvalues: np.ndarray) -> float:

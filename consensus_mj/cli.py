@@ -1,12 +1,14 @@
-"""The ``consensus-mj`` command: ``run`` and ``analyze``.
+"""The ``consensus-mj`` command: ``run``, ``compare``, ``analyze`` and ``plot``.
 
-Exit status: 0 done, 2 bad input (one line on stderr, nothing written),
-3 the run diverged, 130 / 143 interrupted by SIGINT / SIGTERM.
+Exit status: 0 done, 1 an exception stopped the run (outputs so far are
+written), 2 bad input (one line on stderr, nothing written), 3 the run
+diverged, 130 / 143 interrupted by SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import signal
@@ -24,6 +26,8 @@ from .scenario import PLANT_KINDS, ScenarioError, load_scenario
 __all__ = ["main"]
 
 DEFAULT_SCENARIO = "paper-case2-dobc"
+DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
+EXIT_ERROR = 1
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 3
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
@@ -49,6 +53,21 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-dobc", action="store_true", help="run law (7) without the disturbance observer")
     run.add_argument("--force", action="store_true", help="overwrite an existing output directory")
     run.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
+    _recording_flags(run)
+
+    cmp_ = sub.add_parser("compare", help="run a scenario with DOBC on and off into one recording")
+    cmp_.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"path or bundled name (default {DEFAULT_SCENARIO})")
+    cmp_.add_argument("--plant", choices=PLANT_KINDS, help="override the scenario's plant.kind")
+    cmp_.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-compare/)")
+    cmp_.add_argument("--seed", type=int, help="override the scenario's seed")
+    cmp_.add_argument("--duration", type=float, help="override the duration [s]")
+    cmp_.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    cmp_.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
+    _recording_flags(cmp_)
+
+    plot = sub.add_parser("plot", help="write PNG figures in the style of the paper's Figures 2-5")
+    plot.add_argument("run_dir", type=Path, help="a run directory (trajectory.npz, metrics.json)")
+    plot.add_argument("--out", type=Path, help="where to write the PNGs (default RUN_DIR/figures/)")
 
     ana = sub.add_parser("analyze", help="print the paper's stability conditions for a scenario")
     ana.add_argument("scenario", help="path or bundled name")
@@ -57,11 +76,25 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _recording_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
+    parser.add_argument(
+        "--connect", nargs="?", const=DEFAULT_VIEWER, metavar="URL",
+        help=f"also stream the recording to a running rerun viewer (default {DEFAULT_VIEWER})",
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "analyze":
             return _analyze(args)
+        if args.command == "plot":
+            from .figures import plot_run_dir  # matplotlib is an optional extra
+
+            return plot_run_dir(args.run_dir, args.out)
+        if args.command == "compare":
+            return _compare(args)
         return _run(args)
     except (ScenarioError, OutputError) as error:
         print(f"consensus-mj: error: {error}", file=sys.stderr)
@@ -143,37 +176,132 @@ def _on_signal(signum, _frame):
     raise Interrupted(signal.Signals(signum).name)
 
 
-def _run(args) -> int:
-    scenario = apply_overrides(
-        load_scenario(args.scenario), seed=args.seed, duration=args.duration, dobc=not args.no_dobc
-    )
+@contextlib.contextmanager
+def _signals_interrupt():
+    """SIGINT / SIGTERM raise Interrupted: the loop stops and keeps its data."""
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """SIGINT / SIGTERM are held while outputs are written; the list tells which came."""
+    pending: list[str] = []
+    previous = {
+        sig: signal.signal(sig, lambda signum, _f: pending.append(signal.Signals(signum).name))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        yield pending
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _prepare(args, *, dobc: bool = True):
+    scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed, duration=args.duration, dobc=dobc)
     setup = scenario.realize(allow_unproven=args.allow_unproven)
-    kind = args.plant or scenario.plant.kind
+    return scenario, setup, args.plant or scenario.plant.kind
+
+
+def _announce(scenario, kind: str, out: Path) -> None:
+    print(
+        f"{scenario.name}: simulating {scenario.duration:g} s of {scenario.n_agents} agents on the {kind} plant -> {out}/",
+        flush=True,
+    )
+
+
+def _exit_status(results: list[RunResult], pending: list[str]) -> int:
+    for result in results:
+        if result.status == "interrupted":
+            return EXIT_SIGNAL.get(result.interrupted_by, 130)
+    if pending:
+        return EXIT_SIGNAL.get(pending[0], 130)
+    for result in results:
+        if result.status == "error":
+            print(f"consensus-mj: {result.events[-1][1]} (outputs so far were written)", file=sys.stderr)
+            return EXIT_ERROR
+    if any(result.status == "diverged" for result in results):
+        return EXIT_DIVERGED
+    return 0
+
+
+def _record(args, out: Path, runs: list) -> list[str]:
+    if args.no_record and args.connect is None:
+        return []
+    from .recording import write_recording  # the only module that imports rerun
+
+    path = None if args.no_record else out / "recording.rrd"
+    write_recording(path, runs, connect=args.connect)
+    return [] if path is None else ["recording.rrd"]
+
+
+def _run(args) -> int:
+    scenario, setup, kind = _prepare(args, dobc=not args.no_dobc)
     plant = make_plant(setup, kind)
+    report = analysis.analyze_setup(setup)
     out = prepare_run_dir(args.out or Path("runs") / scenario.name, force=args.force)
-    written = ["metrics.json", "trajectory.npz"]
+    written = []
     model_xml = getattr(plant, "model_xml", None)
     if model_xml is not None:
         # The compiled team as built, so a run can be inspected and reproduced.
         write_text(out / "model.xml", model_xml)
         written.append("model.xml")
 
-    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    _announce(scenario, kind, out)
+    with _signals_interrupt():
         result = run_loop(setup, plant, dobc=scenario.observer)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    # Writing is short and atomic; a second signal here is not caught as Interrupted.
-    metrics = run_metrics(setup, result)
-    write_npz(out / "trajectory.npz", result.arrays())
-    write_json(out / "metrics.json", metrics)
+    with _signals_deferred() as pending:
+        metrics = run_metrics(setup, result)
+        write_npz(out / "trajectory.npz", result.arrays())
+        write_json(out / "metrics.json", metrics)
+        written = ["metrics.json", "trajectory.npz"] + written
+        label = "DOBC" if result.dobc else "law (7), no observer"
+        written += _record(args, out, [("", label, setup, result, report, metrics)])
     _print_summary(metrics, result, out, written)
-    if result.status == "diverged":
-        return EXIT_DIVERGED
-    if result.status == "interrupted":
-        return EXIT_SIGNAL.get(result.interrupted_by, 130)
-    return 0
+    return _exit_status([result], pending)
+
+
+def _compare(args) -> int:
+    scenario, setup, kind = _prepare(args)
+    if not scenario.observer:
+        raise ScenarioError(f"{scenario.source}: observer.enabled: compare needs the observer on (it runs with and without it)")
+    report = analysis.analyze_setup(setup)
+    out = prepare_run_dir(args.out or Path("runs") / f"{scenario.name}-compare", force=args.force)
+    results = {}
+    _announce(scenario, kind, out)
+    with _signals_interrupt():
+        for label, dobc in (("dobc", True), ("open", False)):
+            # Same setup: identical initial conditions, graphs and disturbances.
+            results[label] = run_loop(setup, make_plant(setup, kind), dobc=dobc)
+            if results[label].status == "interrupted":
+                break
+    with _signals_deferred() as pending:
+        metrics = {label: run_metrics(setup, result) for label, result in results.items()}
+        combined = {"scenario": scenario.name, "plant": kind, "seed": scenario.seed, "runs": metrics}
+        if len(metrics) == 2:
+            dobc_rms = metrics["dobc"]["tracking"]["rms_after_transient"]
+            open_rms = metrics["open"]["tracking"]["rms_after_transient"]
+            combined["dobc_improvement"] = (open_rms / dobc_rms) if dobc_rms and open_rms is not None else None
+        written = ["metrics.json"]
+        for label, result in results.items():
+            write_npz(out / f"trajectory_{label}.npz", result.arrays())
+            written.append(f"trajectory_{label}.npz")
+        write_json(out / "metrics.json", combined)
+        names = {"dobc": "DOBC (26) + observer (21)", "open": "law (7), no observer"}
+        runs = [(f"{label}/", names[label], setup, result, report, metrics[label]) for label, result in results.items()]
+        written += _record(args, out, runs)
+    for label, result in results.items():
+        _print_summary(metrics[label], result, out, [])
+    improvement = combined.get("dobc_improvement")
+    if improvement is not None:
+        print(f"DOBC improvement (rms open / rms DOBC): {improvement:.1f}x")
+    print(f"  wrote {out}/: {', '.join(written)}")
+    return _exit_status(list(results.values()), pending)
 
 
 def run_metrics(setup, result: RunResult) -> dict:
@@ -238,7 +366,8 @@ def _print_summary(metrics: dict, result: RunResult, out: Path, written: list[st
         f"  {metrics['control_steps']} control steps, {metrics['physics_steps']} physics steps, "
         f"wall {metrics['wall_time_s']:.2f} s ({num(rtf, '.0f')}x real time)"
     )
-    print(f"  wrote {out}/: {', '.join(written)}")
+    if written:
+        print(f"  wrote {out}/: {', '.join(written)}")
     for t, text in result.events:
-        if text.startswith(("diverged", "interrupted")):
+        if text.startswith(("diverged", "interrupted", "error")):
             print(f"  {text} at t = {t:.2f} s")

@@ -9,6 +9,7 @@ Plant interface::
     reset(positions (n, A), xi0 (n, A, m)); positions() -> (n, A);
     disturbance() -> (n, A); advance(u (n, A)); warning() -> str | None;
     physics_steps_per_control: int; physics_steps: int; kind: str
+    optional: headings() -> (n,) yaw [rad] or None
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ class RunResult:
     u : (T, n, A)  commands held from each sample [m/s]
     d, d_hat : (T, n, A)  true and estimated disturbance [m/s]
     mode : (T,)  topology mode index
-    status : "ok", "diverged" or "interrupted"
+    status : "ok", "diverged", "interrupted" or "error" (an exception in the loop)
     events : list of (time, text)
     """
 
@@ -68,9 +69,14 @@ class RunResult:
     events: list = field(default_factory=list)
     metrics: dict = field(default_factory=dict)
     interrupted_by: str | None = None
+    heading: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {key: getattr(self, key) for key in ARRAY_KEYS}
+        """The recorded arrays by name (``heading (T, n)`` too for planar robots)."""
+        arrays = {key: getattr(self, key) for key in ARRAY_KEYS}
+        if self.heading is not None:
+            arrays["heading"] = self.heading
+        return arrays
 
 
 def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
@@ -111,6 +117,8 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
     plant.reset(setup.initial_positions, s.xi0)
 
     rec = {key: np.zeros((T, n, A)) for key in ("x", "v", "u", "d", "d_hat")}
+    headings = getattr(plant, "headings", None)
+    heading = np.zeros((T, n)) if headings is not None and headings() is not None else None
     events: list[tuple[float, str]] = [(0.0, f"start in topology mode {setup.graphs[modes[0]].name!r}")]
     status = "ok"
     interrupted_by = None
@@ -131,6 +139,8 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
             rec["u"][k] = out.u
             rec["d"][k] = plant.disturbance()
             rec["d_hat"][k] = out.d_hat
+            if heading is not None:
+                heading[k] = headings()
             recorded = k + 1
             worst = float(np.max(np.abs(x - x_ref[k])))
             if worst > s.divergence_limit:
@@ -149,6 +159,9 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
         status = "interrupted"
         interrupted_by = stop.signal_name
         events.append((t[recorded - 1] if recorded else 0.0, f"interrupted by {stop.signal_name}"))
+    except Exception as error:  # noqa: BLE001 - keep what was simulated, report the cause
+        status = "error"
+        events.append((t[recorded - 1] if recorded else 0.0, f"error: {type(error).__name__}: {error}"))
     wall = time.perf_counter() - started
 
     result = RunResult(
@@ -168,6 +181,7 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
         dobc=dobc and s.observer,
         events=events,
         interrupted_by=interrupted_by,
+        heading=None if heading is None else heading[:recorded],
     )
     result.metrics = tracking_metrics(
         t=result.t,

@@ -264,6 +264,10 @@ class MujocoPlant:
         """Robot velocities from ``qvel``, shape (n, A)."""
         return self.data.qvel[self.qvel_index]
 
+    def headings(self) -> np.ndarray | None:
+        """Yaw of each planar robot [rad], shape (n,); None for point masses."""
+        return self.data.qpos[self.yaw_qpos] if self.planar else None
+
     def disturbance(self) -> np.ndarray:
         """Wind disturbance ``d = C xi`` now, shape (n, A); for recording only."""
         return self.exosystem.output(self.xi)

@@ -1,0 +1,118 @@
+"""``consensus-mj plot``: PNG figures in the style of the paper's Figures 2-5.
+
+Needs the optional extra ``plot`` (matplotlib); reads a run directory.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .colors import LEADER_COLOR, agent_colors
+from .outputs import OutputError
+
+__all__ = ["plot_run_dir"]
+
+PLOTTED_AGENTS = 10
+
+
+def _load(run_dir: Path) -> list[tuple[str, dict, dict]]:
+    """[(label, arrays, metrics)] for a run or a compare directory."""
+    metrics_path = run_dir / "metrics.json"
+    try:
+        metrics = json.loads(metrics_path.read_text())
+    except (OSError, ValueError) as error:
+        raise OutputError(f"{metrics_path}: cannot read run metrics ({error})") from None
+    runs = []
+    if "runs" in metrics:  # consensus-mj compare
+        items = [(label, run_dir / f"trajectory_{label}.npz", m) for label, m in metrics["runs"].items()]
+    else:
+        items = [("dobc" if metrics["dobc"] else "open", run_dir / "trajectory.npz", metrics)]
+    for label, path, run_metrics in items:
+        try:
+            with np.load(path) as data:
+                arrays = {key: data[key] for key in data.files}
+        except (OSError, ValueError) as error:
+            raise OutputError(f"{path}: cannot read trajectory ({error})") from None
+        runs.append((label, arrays, run_metrics))
+    return runs
+
+
+def plot_run_dir(run_dir: Path, out: Path | None = None) -> int:
+    """Write ``positions_*.png``, ``disturbance_*.png`` and ``error_*.png``; return 0."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")  # headless
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise OutputError("consensus-mj plot needs matplotlib: python -m pip install -e '.[plot]'") from None
+    run_dir = Path(run_dir)
+    out = Path(out) if out is not None else run_dir / "figures"
+    runs = _load(run_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OutputError(f"{out}: cannot create directory ({error.strerror or error})") from None
+    written = []
+    for label, a, m in runs:
+        axes = m["axes"]
+        n = a["x"].shape[1]
+        colors = agent_colors(n) / 255.0
+        gold = LEADER_COLOR / 255.0
+        shown = range(min(n, PLOTTED_AGENTS))
+        title = f"{m['scenario']} ({m['plant']}, {'DOBC' if m['dobc'] else 'law (7) without observer'})"
+        t = a["t"]
+
+        fig, panels = plt.subplots(len(axes), 1, figsize=(8, 2.8 * len(axes)), sharex=True, squeeze=False)
+        for k, axis in enumerate(axes):
+            ax = panels[k, 0]
+            for i in shown:
+                ax.plot(t, a["x"][:, i, k], color=colors[i], lw=1.2, label=f"agent {i + 1}")
+            ax.plot(t, a["x_ref"][:, k], color=gold, lw=2.2, ls="--", label="reference $x_0$")
+            ax.set_ylabel(f"position {axis} [m]")
+            ax.grid(alpha=0.3)
+        panels[0, 0].set_title(f"States tracking: {title}")
+        panels[0, 0].legend(loc="upper right", fontsize=8, ncol=3)
+        panels[-1, 0].set_xlabel("time [s]")
+        written.append(_save(fig, out / f"positions_{label}.png"))
+
+        if m["dobc"]:
+            fig, panels = plt.subplots(len(axes), 1, figsize=(8, 2.6 * len(axes)), sharex=True, squeeze=False)
+            for k, axis in enumerate(axes):
+                ax = panels[k, 0]
+                early = t <= min(t[-1], 20.0)  # the estimates converge in a few seconds
+                for i in shown:
+                    ax.plot(t[early], a["d"][early, i, k], color=colors[i], lw=3.0, alpha=0.45)
+                    ax.plot(t[early], a["d_hat"][early, i, k], color=colors[i] * 0.6, lw=1.3, ls=":")
+                ax.set_ylabel(f"$d$, $\\hat d$ ({axis}) [m/s]")
+                ax.grid(alpha=0.3)
+            panels[0, 0].set_title(f"Disturbance (wide, light) and DOBC estimate (dotted), first 20 s: {m['scenario']}", fontsize=10)
+            panels[-1, 0].set_xlabel("time [s]")
+            written.append(_save(fig, out / f"disturbance_{label}.png"))
+
+        fig, ax = plt.subplots(figsize=(8, 3.2))
+        err = np.abs(a["x"] - a["x_ref"][:, None, :])
+        for k, axis in enumerate(axes):
+            ax.semilogy(t, np.maximum(np.sqrt(np.mean(err[:, :, k] ** 2, axis=1)), 1e-6), lw=1.4, label=f"team rms, {axis}")
+        ax.axvline(m["transient_s"], color="0.5", ls="--", lw=1, label="evaluation window")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("$|x_i - x_0|$ rms [m]")
+        ax.set_title(f"Tracking error: {title}")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / f"error_{label}.png"))
+        plt.close("all")
+    print(f"wrote {out}/: {', '.join(p.name for p in written)}")
+    return 0
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as error:
+        raise OutputError(f"{path}: cannot write ({error.strerror or error})") from None
+    return path
