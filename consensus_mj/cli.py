@@ -65,6 +65,10 @@ def _parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
     _recording_flags(cmp_)
 
+    chk = sub.add_parser("check", help="run scenarios against their [regression] bounds")
+    chk.add_argument("scenarios", nargs="*", help="paths or bundled names (default: every bundled scenario)")
+    chk.add_argument("--junit", type=Path, metavar="FILE", help="also write a JUnit XML report")
+
     plot = sub.add_parser("plot", help="write PNG figures in the style of the paper's Figures 2-5")
     plot.add_argument("run_dir", type=Path, help="a run directory (trajectory.npz, metrics.json)")
     plot.add_argument("--out", type=Path, help="where to write the PNGs (default RUN_DIR/figures/)")
@@ -95,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             return plot_run_dir(args.run_dir, args.out)
         if args.command == "compare":
             return _compare(args)
+        if args.command == "check":
+            return _check(args)
         return _run(args)
     except (ScenarioError, OutputError) as error:
         print(f"consensus-mj: error: {error}", file=sys.stderr)
@@ -302,6 +308,33 @@ def _compare(args) -> int:
         print(f"DOBC improvement (rms open / rms DOBC): {improvement:.1f}x")
     print(f"  wrote {out}/: {', '.join(written)}")
     return _exit_status(list(results.values()), pending)
+
+
+def _check(args) -> int:
+    from .check import Progress, check_scenario, format_rows, write_junit
+    from .paths import scenarios_dir
+
+    names = args.scenarios or sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+    scenarios = [load_scenario(name) for name in names]  # every file is validated before any run
+    progress = Progress(len(scenarios))
+    rows = []
+    with _signals_interrupt():
+        try:
+            for done, scenario in enumerate(scenarios):
+                progress.show(done, scenario.name)
+                rows.extend(check_scenario(scenario))
+                if "interrupted" in rows[-1].status:
+                    raise Interrupted("SIGINT" if "SIGINT" in rows[-1].status else "SIGTERM")
+        except Interrupted as stop:
+            progress.close()
+            print(f"consensus-mj: check interrupted by {stop.signal_name}", file=sys.stderr)
+            return EXIT_SIGNAL.get(stop.signal_name, 130)
+    progress.close()
+    print(format_rows(rows))
+    if args.junit is not None:
+        write_junit(args.junit, rows)
+        print(f"wrote {args.junit}")
+    return 0 if all(row.passed for row in rows) else EXIT_ERROR
 
 
 def run_metrics(setup, result: RunResult) -> dict:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -36,6 +37,7 @@ SLIDE_AXES = ("x", "y")
 FORCE_LIMIT_SPEED = 25.0
 # Below this commanded speed [m/s] the planar robots keep their heading.
 HEADING_MIN_SPEED = 0.05
+MAX_ROBOTS = 2000
 
 
 def _num(value: float) -> str:
@@ -46,6 +48,40 @@ def _num(value: float) -> str:
 def _rgba(rgb: np.ndarray, alpha: float = 1.0) -> str:
     r, g, b = (np.asarray(rgb, dtype=float) / 255.0).tolist()
     return f"{r:.3f} {g:.3f} {b:.3f} {alpha:g}"
+
+
+def load_robot_template(robot: str) -> ET.Element:
+    """Parse and check a robot template (bundled name or MJCF path).
+
+    A template has a default class ``robot`` holding ``<velocity>`` and
+    ``<geom>`` defaults, a body ``robot`` with an ``<inertial>``, slide
+    joints ``robot_x`` and ``robot_y``, and actuators ``robot_vx``,
+    ``robot_vy`` (see ``models/point_mass_robot.xml``).
+
+    Raises
+    ------
+    ValueError
+        The file cannot be parsed or misses one of these, with what is missing.
+    """
+    path = models_dir() / ROBOT_FILES[robot] if robot in ROBOT_FILES else robot
+    try:
+        template = ET.parse(path).getroot()
+    except (OSError, ET.ParseError) as error:
+        raise ValueError(f"cannot read robot model {path} ({error})") from None
+    required = {
+        "default class 'robot' with <velocity> and <geom>": "default/default[@class='robot']/velocity",
+        "<geom> default in class 'robot'": "default/default[@class='robot']/geom",
+        "body 'robot'": "worldbody/body[@name='robot']",
+        "<inertial> with mass and diaginertia in body 'robot'": "worldbody/body[@name='robot']/inertial[@mass][@diaginertia]",
+        "slide joint 'robot_x'": ".//joint[@name='robot_x']",
+        "slide joint 'robot_y'": ".//joint[@name='robot_y']",
+        "actuator 'robot_vx'": "actuator/*[@name='robot_vx']",
+        "actuator 'robot_vy'": "actuator/*[@name='robot_vy']",
+    }
+    for what, query in required.items():
+        if template.find(query) is None:
+            raise ValueError(f"robot model {Path(path).name} has no {what}")
+    return template
 
 
 def build_team_xml(
@@ -63,7 +99,9 @@ def build_team_xml(
 
     Parameters
     ----------
-    robot : {"point_mass", "planar"}
+    robot : str
+        ``"point_mass"``, ``"planar"`` or a path to a robot template
+        (see :func:`load_robot_template`).
     positions : ndarray, shape (n, 2)
         Initial (x, y) of each robot [m]; bodies are placed there.
     kv : float
@@ -84,26 +122,24 @@ def build_team_xml(
         ``agent_<i>_y`` (and ``agent_<i>_yaw``), actuators ``agent_<i>_vx``,
         ``agent_<i>_vy`` (and ``agent_<i>_yaw``), the body ``leader``.
     """
-    if robot not in ROBOT_FILES:
-        raise ValueError(f"robot must be one of {', '.join(ROBOT_FILES)}, got {robot!r}")
     positions = np.asarray(positions, dtype=float)
     if positions.ndim != 2 or positions.shape[1] != 2:
         raise ValueError(f"positions must have shape (n, 2), got {positions.shape}")
     n = positions.shape[0]
     arena = ET.parse(models_dir() / "arena.xml").getroot()
-    template = ET.parse(models_dir() / ROBOT_FILES[robot]).getroot()
+    template = load_robot_template(robot)
     arena.set("model", f"team_{n}_{robot}")
     arena.find("option").set("timestep", repr(float(timestep)))
 
     # Robot defaults, with the scenario's kv and force limit.
-    robot_defaults = copy.deepcopy(template.find("default").find("default[@class='robot']"))
+    robot_defaults = copy.deepcopy(template.find("default/default[@class='robot']"))
     velocity = robot_defaults.find("velocity")
-    velocity.set("kv", repr(float(kv)))
+    velocity.set("kv", _num(kv))
     limit = float(kv) * FORCE_LIMIT_SPEED
     velocity.set("forcerange", f"{_num(-limit)} {_num(limit)}")
-    if contacts:
-        robot_defaults.find("geom").set("contype", "1")
-        robot_defaults.find("geom").set("conaffinity", "1")
+    geom = robot_defaults.find("geom")
+    geom.set("contype", "1" if contacts else "0")
+    geom.set("conaffinity", "1" if contacts else "0")
     arena.find("default").append(robot_defaults)
 
     body_template = template.find("worldbody/body[@name='robot']")
@@ -191,17 +227,22 @@ class MujocoPlant:
         path[:, self.axis_columns] = setup.reference.position(t_ref)
         frame = (np.minimum(origin.min(axis=0), path.min(axis=0)), np.maximum(origin.max(axis=0), path.max(axis=0)))
         leader = path[0]
-        self.model_xml = build_team_xml(
-            robot=config.robot,
-            positions=origin,
-            kv=config.kv,
-            mass=config.mass,
-            timestep=config.timestep,
-            contacts=config.contacts,
-            leader_position=leader,
-            frame=frame,
-        )
-        self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+        if s.n_agents > MAX_ROBOTS:
+            raise ScenarioError(f"{s.source}: agents: the MuJoCo team is limited to {MAX_ROBOTS} robots, got {s.n_agents}")
+        try:
+            self.model_xml = build_team_xml(
+                robot=config.robot,
+                positions=origin,
+                kv=config.kv,
+                mass=config.mass,
+                timestep=config.timestep,
+                contacts=config.contacts,
+                leader_position=leader,
+                frame=frame,
+            )
+            self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+        except ValueError as error:  # a bad template, or MuJoCo refusing the model
+            raise ScenarioError(f"{s.source}: plant.robot: {' '.join(str(error).split())}") from None
         self.data = mujoco.MjData(self.model)
         self.kv = config.kv
         self.reference = setup.reference
@@ -219,7 +260,8 @@ class MujocoPlant:
         self.qpos_index = np.array([[m.jnt_qposadr[name(J, f"agent_{i}_{a}")] for a in s.axes] for i in agents])
         self.qvel_index = np.array([[m.jnt_dofadr[name(J, f"agent_{i}_{a}")] for a in s.axes] for i in agents])
         self.ctrl_index = np.array([[name(A_, f"agent_{i}_v{a}") for a in s.axes] for i in agents])
-        self.planar = config.robot == "planar"
+        # Planar: a yaw hinge with its position servo (agent_<i>_yaw joint and actuator).
+        self.planar = name(J, "agent_1_yaw") >= 0 and name(A_, "agent_1_yaw") >= 0
         if self.planar:
             self.yaw_qpos = np.array([m.jnt_qposadr[name(J, f"agent_{i}_yaw")] for i in agents])
             self.yaw_ctrl = np.array([name(A_, f"agent_{i}_yaw") for i in agents])

@@ -37,6 +37,9 @@ __all__ = [
 ]
 
 AXIS_NAMES = ("x", "y", "z")
+MAX_AGENTS = 2000
+# Recorded arrays (x, v, u, d, d_hat) above this are refused before a run.
+MAX_RECORD_BYTES = 8 * 2**30
 PLANT_KINDS = ("ideal", "mujoco")
 ROBOT_MODELS = ("point_mass", "planar")
 
@@ -219,7 +222,9 @@ class PlantConfig:
     kind : {"ideal", "mujoco"}
         ``ideal`` integrates the paper's model (3) exactly; ``mujoco`` steps
         MJCF robots.
-    robot : {"point_mass", "planar"}
+    robot : str
+        ``"point_mass"``, ``"planar"`` or the absolute path of an MJCF robot
+        template (a body ``robot`` with joints ``robot_x``, ``robot_y``).
     kv : float
         Velocity-servo gain [N s/m].
     mass : float
@@ -427,11 +432,16 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     except (OSError, UnicodeDecodeError) as error:
         reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
         raise ScenarioError(f"{path.name}: cannot read file ({reason})") from None
-    return parse_scenario(text, source=path.name, default_name=path.stem)
+    return parse_scenario(text, source=path.name, default_name=path.stem, base_dir=path.parent)
 
 
-def parse_scenario(text: str, *, source: str = "<string>", default_name: str = "scenario") -> Scenario:
-    """Parse and validate scenario TOML text; see :func:`load_scenario`."""
+def parse_scenario(
+    text: str, *, source: str = "<string>", default_name: str = "scenario", base_dir: Path | None = None
+) -> Scenario:
+    """Parse and validate scenario TOML text; see :func:`load_scenario`.
+
+    ``base_dir`` resolves relative paths in the file (``plant.robot``).
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -440,8 +450,9 @@ def parse_scenario(text: str, *, source: str = "<string>", default_name: str = "
 
     name = top.string("name", default_name)
     n_agents = top.integer("agents", minimum=1)
-    if n_agents > 100_000:
-        top.fail("agents", f"expected at most 100000 agents, got {n_agents}")
+    if n_agents > MAX_AGENTS:
+        # The checks of Theorem 4 need eig(L + B), dense O(n^3): 2.4 s at n = 2000.
+        top.fail("agents", f"expected at most {MAX_AGENTS} agents, got {n_agents}")
     axes = _axes(top)
     duration = top.number("duration", 60.0, positive=True)
     if duration > 1e6:
@@ -458,7 +469,7 @@ def parse_scenario(text: str, *, source: str = "<string>", default_name: str = "
     graphs, generated, period, times, sequence = _topology(top, n_agents)
     W, C, xi0, disturbance = _disturbance(top, n_agents, axes)
     observer, K, poles = _observer(top, W, C)
-    plant = _plant(top)
+    plant = _plant(top, base_dir)
 
     metrics = top.sub("metrics", ("settling_tolerance", "divergence_limit"))
     scenario = Scenario(
@@ -506,6 +517,13 @@ def _check_timing(s: Scenario) -> None:
         fail("duration", f"expected a whole number of control periods ({s.control_period} s), got {s.duration} s")
     if round(steps) > 50_000_000:
         fail("controller.control_period", f"{round(steps)} control steps is more than 5e7")
+    record_bytes = 5 * 8 * (round(steps) + 1) * s.n_agents * s.n_axes
+    if record_bytes > MAX_RECORD_BYTES:
+        fail(
+            "duration",
+            f"the recorded arrays would take {record_bytes / 2**30:.1f} GiB (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB): "
+            "shorten the run or lengthen controller.control_period",
+        )
     if not s.transient < s.duration:
         fail("transient", f"expected a time in [0, duration = {s.duration}) s, got {s.transient}")
     ratio = s.control_period / s.plant.timestep
@@ -766,12 +784,20 @@ def _observer(top: _Reader, W: np.ndarray, C: np.ndarray):
     return enabled, K, poles
 
 
-def _plant(top: _Reader) -> PlantConfig:
+def _plant(top: _Reader, base_dir: Path | None) -> PlantConfig:
     plant = top.sub("plant", ("kind", "robot", "kv", "mass", "timestep", "contacts"))
     defaults = PlantConfig()
+    robot = plant.string("robot", defaults.robot)
+    if robot not in ROBOT_MODELS:
+        if not robot.endswith(".xml"):
+            plant.fail(plant.key("robot"), f"expected {', '.join(ROBOT_MODELS)} or a path to an MJCF robot file (.xml), got {robot!r}")
+        path = Path(robot) if base_dir is None else Path(base_dir) / robot
+        if not path.is_file():
+            plant.fail(plant.key("robot"), f"model file {robot!r} does not exist (looked in {path.parent})")
+        robot = str(path.resolve())
     config = PlantConfig(
         kind=plant.string("kind", defaults.kind, choices=PLANT_KINDS),
-        robot=plant.string("robot", defaults.robot, choices=ROBOT_MODELS),
+        robot=robot,
         kv=plant.number("kv", defaults.kv, positive=True),
         mass=plant.number("mass", defaults.mass, positive=True),
         timestep=plant.number("timestep", defaults.timestep, positive=True),

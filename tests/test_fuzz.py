@@ -1,0 +1,236 @@
+"""Hostile scenario files: every one gives one line on stderr and exit 2.
+
+A property-based test (hypothesis) draws at least 500 malformed files per
+run from a catalogue of mutations of a valid scenario; each mutation is
+built to be invalid, so any run that does not refuse it is a bug.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import tempfile
+import tomllib
+from pathlib import Path
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from consensus_mj.cli import main
+from consensus_mj.paths import scenarios_dir
+from tomlw import dumps
+
+BASE = tomllib.loads((scenarios_dir() / "paper-case2-dobc.toml").read_text())
+BASE["plant"]["kind"] = "ideal"
+BASE["duration"], BASE["transient"] = 2.0, 1.0
+EXECUTED = {"cases": 0, "kinds": set()}
+
+NUMERIC_KEYS = [
+    ("duration",), ("transient",), ("controller", "gamma"), ("controller", "control_period"), ("topology", "period"),
+    ("plant", "kv"), ("plant", "mass"), ("plant", "timestep"), ("metrics", "settling_tolerance"), ("metrics", "divergence_limit"),
+    ("regression", "max_rms_after_transient"),
+]
+POSITIVE_KEYS = [k for k in NUMERIC_KEYS if k not in (("transient",),)]
+STRING_KEYS = [("name",), ("description",), ("plant", "kind"), ("plant", "robot")]
+BOOL_KEYS = [("disturbance", "enabled"), ("observer", "enabled"), ("plant", "contacts")]
+TABLES = [(), ("controller",), ("topology",), ("disturbance",), ("observer",), ("plant",), ("metrics",), ("initial",), ("reference", "x"), ("regression",)]
+REQUIRED = [("agents",), ("controller", "gamma"), ("topology", "graphs"), ("disturbance", "xi0"), ("observer", "K")]
+
+
+def put(data, path, value):
+    node = data
+    for key in path[:-1]:
+        node = node.setdefault(key, {})
+    node[path[-1]] = value
+
+
+def drop(data, path):
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    del node[path[-1]]
+
+
+def graph(data, index=0):
+    return data["topology"]["graphs"][index]
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6)
+junk = st.one_of(st.text(max_size=5), st.booleans(), st.lists(st.integers(), max_size=3), st.just({"junk": 1}))
+
+
+@st.composite
+def hostile(draw):
+    """(kind, file bytes or None for a directory, extra files) of an invalid scenario."""
+    data = copy.deepcopy(BASE)
+    kind = draw(st.sampled_from([
+        "wrong_type", "missing", "unknown_key", "non_finite", "huge", "empty_graph", "duplicate_edge", "self_loop",
+        "bad_weight", "non_observable", "non_hurwitz", "unreachable", "gamma_above_bound", "bad_ratio", "invalid_toml",
+        "not_utf8", "directory", "missing_model", "bad_model", "agent_out_of_range", "bad_timing", "bad_shape",
+        "bad_switching", "bad_axes", "bad_uniform",
+    ]))
+    extra = {}
+    if kind == "wrong_type":
+        group = draw(st.sampled_from(["number", "string", "bool", "agents"]))
+        if group == "number":
+            put(data, draw(st.sampled_from(NUMERIC_KEYS)), draw(st.one_of(st.text(max_size=5), st.booleans(), st.lists(st.integers(), min_size=1, max_size=3))))
+        elif group == "string":
+            put(data, draw(st.sampled_from(STRING_KEYS)), draw(st.one_of(finite, st.booleans(), st.lists(st.integers(), max_size=2))))
+        elif group == "bool":
+            put(data, draw(st.sampled_from(BOOL_KEYS)), draw(st.one_of(st.integers(), st.text(max_size=3))))
+        else:
+            put(data, ("agents",), draw(st.one_of(st.floats(0.5, 9.5).filter(lambda v: v != int(v)), st.text(max_size=3), st.booleans())))
+    elif kind == "missing":
+        drop(data, draw(st.sampled_from(REQUIRED)))
+    elif kind == "unknown_key":
+        table = draw(st.sampled_from(TABLES))
+        name = draw(st.text("abcdefghijklmnopqrstuvwxyz_", min_size=3, max_size=10).filter(lambda k: k not in {"name", "seed", "gamma", "edges", "kind", "offset", "sines", "velocity", "period", "axes", "agents", "duration", "transient", "robot", "mass", "enabled"}))
+        put(data, table + (name,), draw(st.one_of(finite, st.text(max_size=3))))
+    elif kind == "non_finite":
+        put(data, draw(st.sampled_from(NUMERIC_KEYS)), draw(st.sampled_from([float("nan"), float("inf"), float("-inf")])))
+    elif kind == "huge":
+        which = draw(st.sampled_from(["agents", "duration", "control_period", "sines", "order"]))
+        if which == "agents":
+            data["agents"] = draw(st.integers(2001, 10**15))
+        elif which == "duration":
+            data["duration"] = draw(st.floats(1.1e6, 1e300))
+        elif which == "control_period":
+            data["controller"]["control_period"] = draw(st.floats(1e-300, 1e-8))
+        elif which == "sines":
+            data["reference"]["x"]["sines"] = [{"amplitude": 1.0, "frequency": 1.0}] * draw(st.integers(65, 300))
+        else:
+            m = draw(st.integers(17, 40))
+            data["disturbance"]["W"] = [[0.0] * m for _ in range(m)]
+    elif kind == "empty_graph":
+        which = draw(st.sampled_from(["edges", "graphs", "pinned"]))
+        if which == "graphs":
+            data["topology"]["graphs"] = []
+        else:
+            graph(data, draw(st.integers(0, 3)))[which] = []
+    elif kind == "duplicate_edge":
+        g = graph(data, draw(st.integers(0, 3)))
+        g["edges"].append(list(draw(st.sampled_from(g["edges"]))))
+    elif kind == "self_loop":
+        i = draw(st.integers(1, 4))
+        graph(data, draw(st.integers(0, 3)))["edges"].append([i, i])
+    elif kind == "bad_weight":
+        g = graph(data, draw(st.integers(0, 3)))
+        e = draw(st.integers(0, len(g["edges"]) - 1))
+        g["edges"][e] = g["edges"][e][:2] + [draw(st.floats(-1e9, 0.0))]
+    elif kind == "non_observable":
+        a, b = draw(finite), draw(finite)
+        data["disturbance"]["W"] = [[a, 0.0], [0.0, b]]
+        data["disturbance"]["C"] = [draw(finite), 0.0]
+    elif kind == "non_hurwitz":
+        # W + K C = [[k1, 2], [k2 - 2, 0]] is Hurwitz iff k1 < 0 and k2 < 2.
+        if draw(st.booleans()):
+            data["observer"]["K"] = [draw(st.floats(0.0, 1e3)), draw(st.floats(-1e3, 1e3))]
+        else:
+            data["observer"]["K"] = [draw(st.floats(-1e3, -1e-3)), draw(st.floats(2.0, 1e3))]
+    elif kind == "unreachable":
+        g = graph(data, 0)  # agent 3 is pinned in mode a; cut every input of another agent
+        j = draw(st.sampled_from([1, 2, 4]))
+        g["edges"] = [e for e in g["edges"] if e[0] != j]
+    elif kind == "gamma_above_bound":
+        data["controller"]["gamma"] = draw(st.floats(14.58, 1e6))
+    elif kind == "bad_ratio":
+        data["plant"]["kind"] = "mujoco"
+        data["plant"]["timestep"] = draw(st.sampled_from([0.003, 0.0015, 0.004, 0.0007, 0.011, 0.006]))
+    elif kind == "invalid_toml":
+        lines = dumps(data).splitlines()
+        at = draw(st.integers(0, len(lines)))
+        bad = draw(st.sampled_from(["= =", "[[", "]", '"unterminated', "key =", "[a.b", "x = [1, 2", "x = 1 2", "duration = 3"]))
+        return kind, "\n".join(lines[:at] + [bad] + lines[at:]).encode(), extra
+    elif kind == "not_utf8":
+        return kind, dumps(data).encode() + draw(st.sampled_from([b"\xff\xfe", b"\x80", b"\xc3\x28"])), extra
+    elif kind == "directory":
+        return kind, None, extra
+    elif kind == "missing_model":
+        data["plant"]["kind"] = draw(st.sampled_from(["ideal", "mujoco"]))
+        data["plant"]["robot"] = draw(st.text("abcxyz_", min_size=1, max_size=8)) + ".xml"
+    elif kind == "bad_model":
+        data["plant"]["kind"] = "mujoco"
+        data["plant"]["robot"] = "bad_robot.xml"
+        extra["bad_robot.xml"] = draw(st.sampled_from([b"<mujoco><worldbody/></mujoco>", b"not xml at all", b"<mujoco>", b""]))
+    elif kind == "agent_out_of_range":
+        bad = draw(st.one_of(st.integers(5, 10**6), st.integers(-10**6, 0)))
+        g = graph(data, draw(st.integers(0, 3)))
+        if draw(st.booleans()):
+            g["edges"].append([draw(st.integers(1, 4)), bad])
+        else:
+            g["pinned"] = [bad]
+    elif kind == "bad_timing":
+        which = draw(st.sampled_from(["duration", "transient", "period", "control_period", "not_multiple"]))
+        if which == "duration":
+            data["duration"] = draw(st.floats(-1e6, 0.0))
+        elif which == "transient":
+            data["transient"] = draw(st.one_of(st.floats(2.0, 1e6), st.floats(-1e6, -1e-9)))
+        elif which == "period":
+            data["topology"]["period"] = draw(st.floats(-1e6, 0.0))
+        elif which == "control_period":
+            data["controller"]["control_period"] = draw(st.floats(-1e6, 0.0))
+        else:
+            data["controller"]["control_period"] = draw(st.sampled_from([0.3, 0.7, 0.15, 0.45]))  # 2 s is no whole multiple
+    elif kind == "bad_shape":
+        which = draw(st.sampled_from(["W", "C", "K", "xi0", "positions", "ragged"]))
+        if which == "W":
+            data["disturbance"]["W"] = [[0.0, 2.0, 1.0], [-2.0, 0.0, 1.0]]
+        elif which == "C":
+            data["disturbance"]["C"] = [1.0] * draw(st.sampled_from([1, 3, 4]))
+        elif which == "K":
+            data["observer"]["K"] = [-1.0] * draw(st.sampled_from([1, 3, 5]))
+        elif which == "xi0":
+            data["disturbance"]["xi0"]["x"] = [0.1] * draw(st.sampled_from([1, 3]))
+        elif which == "positions":
+            data["initial"]["positions"] = [[0.0, 1.0]] * draw(st.sampled_from([1, 3, 5]))
+        else:
+            data["disturbance"]["W"] = [[0.0, 2.0], [-2.0]]
+    elif kind == "bad_switching":
+        which = draw(st.sampled_from(["times", "names", "length"]))
+        del data["topology"]["period"]
+        if which == "times":
+            data["topology"]["switch_times"] = [1.0, 1.0]
+            data["topology"]["sequence"] = ["a", "b", "c"]
+        elif which == "names":
+            data["topology"]["switch_times"] = [1.0]
+            data["topology"]["sequence"] = ["a", draw(st.text("xyz", min_size=1, max_size=3))]
+        else:
+            data["topology"]["switch_times"] = [1.0]
+            data["topology"]["sequence"] = ["a"] * draw(st.sampled_from([1, 3, 4]))
+    elif kind == "bad_axes":
+        data["axes"] = draw(st.sampled_from([[], ["w"], ["y", "x"], ["x", "x"], "x", [1, 2]]))
+    elif kind == "bad_uniform":
+        data["initial"]["positions"] = {"uniform": draw(st.sampled_from([[5.0, 0.0], [1.0], [0.0, float("nan")], "wide"]))}
+    return kind, dumps(data).encode(), extra
+
+
+@given(hostile())
+@settings(max_examples=520, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+def test_hostile_scenarios_are_refused_in_one_line(case):
+    kind, content, extra = case
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        path = tmp / "hostile.toml"
+        if content is None:
+            path.mkdir()
+        else:
+            path.write_bytes(content)
+        for name, data in extra.items():
+            (tmp / name).write_bytes(data)
+        out = tmp / "out"
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(["run", str(path), "--out", str(out)])
+        message = err.getvalue()
+        assert code == 2, (kind, message)
+        assert message.count("\n") == 1 and message.endswith("\n"), (kind, message)
+        assert "Traceback" not in message and "hostile.toml" in message, (kind, message)
+        assert not out.exists(), kind
+    EXECUTED["cases"] += 1
+    EXECUTED["kinds"].add(kind)
+
+
+def test_fuzzing_ran_at_least_500_cases_of_every_kind():
+    assert EXECUTED["cases"] >= 500
+    assert len(EXECUTED["kinds"]) == 25

@@ -1,0 +1,125 @@
+"""Extreme but valid inputs, output faults, atomic files, determinism."""
+
+import errno
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from consensus_mj import load_scenario, simulate
+from consensus_mj import outputs
+from consensus_mj.cli import main
+from consensus_mj.paths import scenarios_dir
+
+BUNDLED = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+BASE = (scenarios_dir() / "paper-case2-dobc.toml").read_text()
+
+
+def _cli(tmp_path, *args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "consensus_mj", *args], cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize(
+    "label, edits, args",
+    [
+        ("gamma at 0.999 of the bound", [("gamma = 2.0", "gamma = 14.5594")], ["--plant", "ideal", "--duration", "4"]),
+        ("1e-4 s physics step", [("timestep = 0.002 ", "timestep = 0.0001 ")], ["--duration", "1"]),
+        ("1000 agents", [("agents = 4", "agents = 1000")], ["--duration", "1", "--no-record"]),
+    ],
+)
+def test_extreme_but_valid_inputs_run_or_are_refused_with_a_reason(tmp_path, label, edits, args):
+    text = BASE
+    for old, new in edits:
+        assert old in text, label
+        text = text.replace(old, new, 1)
+    if label == "1000 agents":  # replace the four explicit graphs with a generated one
+        start = text.index("# The four switching graphs")
+        end = text.index("[controller]")
+        text = text[:start] + "[topology]\ngenerate = { modes = 1, extra_edges = 2000, pinned = 100 }\n\n" + text[end:]
+    path = tmp_path / "extreme.toml"
+    path.write_text(text)
+    proc = _cli(tmp_path, "run", str(path), "--out", str(tmp_path / "out"), *args)
+    assert proc.returncode in (0, 2, 3), proc.stderr
+    if proc.returncode == 2:
+        assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    else:
+        assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"] in ("ok", "diverged")
+
+
+def test_unwritable_output_directory_is_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    proc = _cli(tmp_path, "run", "--plant", "ideal", "--duration", "1", "--out", str(blocker / "out"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "cannot create output directory" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_full_disk_while_writing_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatch, capsys):
+    real_fsync = outputs.os.fsync
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(outputs.os, "fsync", full)
+    out = tmp_path / "out"
+    assert main(["run", "--plant", "ideal", "--duration", "1", "--no-record", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert not (out / "trajectory.npz").exists() and not (out / "metrics.json").exists()
+    assert not list(out.glob(".*"))  # no temporary file left behind
+    monkeypatch.setattr(outputs.os, "fsync", real_fsync)
+
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
+    target = tmp_path / "metrics.json"
+    outputs.write_json(target, {"status": "ok"})
+
+    def explode(handle):
+        handle.write(b'{"half": ')
+        raise RuntimeError("crash mid-write")
+
+    with pytest.raises(RuntimeError, match="crash mid-write"):
+        outputs.write_atomic(target, explode)
+    assert json.loads(target.read_text()) == {"status": "ok"}
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
+
+
+def test_diverging_run_keeps_a_valid_recording(tmp_path):
+    path = tmp_path / "wild.toml"
+    path.write_text(BASE.replace("gamma = 2.0", "gamma = 60.0"))
+    proc = _cli(tmp_path, "run", str(path), "--allow-unproven", "--plant", "ideal", "--out", str(tmp_path / "out"))
+    assert proc.returncode == 3, proc.stderr
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"] == "diverged"
+    rerun = Path(sys.executable).with_name("rerun")
+    assert subprocess.run([str(rerun), "rrd", "verify", str(tmp_path / "out" / "recording.rrd")], capture_output=True).returncode == 0
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_same_scenario_and_seed_are_bit_identical_on_the_ideal_plant(name):
+    scenario = load_scenario(name)
+    first = simulate(scenario, plant="ideal")
+    simulate(scenario.replace(duration=1.0), plant="mujoco")  # a run on the other plant in between
+    second = simulate(scenario, plant="ideal")
+    for key, value in first.arrays().items():
+        assert value.tobytes() == second.arrays()[key].tobytes(), key
+    assert first.metrics == second.metrics
+
+
+def _strip_wall_time(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "real_time_factor")}
+
+
+def test_default_scenario_is_bit_identical_on_mujoco_through_the_cli(tmp_path):
+    outs = [tmp_path / "a", tmp_path / "b"]
+    for out in outs:
+        assert main(["run", "--no-record", "--out", str(out)]) == 0
+    with np.load(outs[0] / "trajectory.npz") as a, np.load(outs[1] / "trajectory.npz") as b:
+        assert a.files == b.files
+        for key in a.files:
+            assert a[key].tobytes() == b[key].tobytes(), key
+    m = [_strip_wall_time(json.loads((out / "metrics.json").read_text())) for out in outs]
+    assert m[0] == m[1]
+    assert (outs[0] / "model.xml").read_text() == (outs[1] / "model.xml").read_text()
