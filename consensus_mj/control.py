@@ -41,6 +41,9 @@ __all__ = [
     "observer_update",
     "DOBCController",
     "ControllerOutput",
+    "SampledDOBC",
+    "StructuredDOBC",
+    "make_controller",
 ]
 
 
@@ -221,3 +224,257 @@ class DOBCController:
         u = control_law(consensus, self.v, d_hat)
         self._state = (t, np.array(x, copy=True), u, consensus)
         return ControllerOutput(u=u, v=self.v, d_hat=d_hat)
+
+
+class SampledDOBC:
+    """The same sampled-data DOBC as :class:`DOBCController`, as one linear map per mode.
+
+    Per topology mode, law (26), the ``v`` update and observer (21) are
+    together a linear time-invariant update. With, per axis (columns),
+
+    ``Y = [v_{k-1}; xihat_{k-1}; x_{k-1}; u_{k-1}; x_k; x0(t_k); v0(t_k) - v0(t_{k-1})]``
+
+    (``xihat`` agent-major, ``n m`` rows), one product ``Z = G_sigma @ Y``
+    gives ``Z = [v_k; xihat_k; x_k; u_k; dhat_k]``, whose first rows are the
+    next step's state. The previous consensus term is recovered from the
+    state, ``c_{k-1} = u_{k-1} - v_{k-1} + C xihat_{k-1}``, so ``G`` depends on
+    the mode only through the ``u_k`` rows. ``G`` is dense for small teams and
+    CSR for large ones: the work per step is linear in the number of edges.
+
+    Parameters are those of :class:`DOBCController`.
+    """
+
+    DENSE_MAX_AGENTS = 16
+
+    def select(self, z: np.ndarray, name: str) -> np.ndarray:
+        """``name`` ("x", "v", "u", "d_hat") of an output block ``(..., 4n + nm, A)`` -> ``(..., n, A)``."""
+        return z[..., self.rows[name], :]
+
+    def __init__(
+        self,
+        *,
+        graphs: tuple[Graph, ...],
+        reference: Reference,
+        exosystem: Exosystem,
+        K: np.ndarray,
+        gamma: float,
+        control_period: float,
+        observer: bool,
+    ) -> None:
+        import scipy.sparse as sp
+
+        self.graphs = tuple(graphs)
+        self.reference = reference
+        self.h = h = float(control_period)
+        n = self.graphs[0].n_agents
+        m = exosystem.order
+        K = np.array(K, dtype=float).reshape(-1)
+        C = exosystem.C
+        F = exosystem.W + np.outer(K, C)
+        transition, integral = expm_and_integral(F, h)
+        g = integral @ K
+        if not observer:
+            transition, g = np.zeros((m, m)), np.zeros(m)
+        self.n, self.m = n, m
+        I = sp.identity(n, format="csr")
+        Z_nn = sp.csr_matrix((n, n))
+        Cm = sp.kron(I, C.reshape(1, m), format="csr")  # (n, n m): dhat = Cm xihat
+        Phi = sp.kron(I, transition, format="csr")  # (n m, n m)
+        Gk = sp.kron(I, g.reshape(m, 1), format="csr")  # (n m, n)
+        ones = sp.csr_matrix(np.ones((n, 1)))
+        zero_col = sp.csr_matrix((n, 1))
+        gh = float(gamma) * h
+        # Columns: v, xihat, x_prev, u_prev, x_k, x_ref, dv0.
+        V = sp.hstack([(1 - gh) * I, gh * Cm, Z_nn, gh * I, Z_nn, zero_col, ones])
+        Xi = sp.hstack([sp.csr_matrix((n * m, n)), Phi, Gk / h, Gk, -Gk / h, sp.csr_matrix((n * m, 1)), sp.csr_matrix((n * m, 1))])
+        Xk = sp.hstack([Z_nn, sp.csr_matrix((n, n * m)), Z_nn, Z_nn, I, zero_col, zero_col])
+        D = Cm @ Xi
+        self.rows_in = 4 * n + n * m + 2
+        self._maps = []
+        for graph in self.graphs:
+            Lbar = graph.pinned_laplacian
+            b = sp.csr_matrix(graph.pinning.reshape(n, 1))
+            pin = sp.hstack([sp.csr_matrix((n, 4 * n + n * m)), b, zero_col])
+            U = -(Lbar @ Xk) + pin + V - D
+            G = sp.vstack([V, Xi, Xk, U, D], format="csr")
+            self._maps.append(G.toarray() if n <= self.DENSE_MAX_AGENTS else G)
+
+    def reset(self, x0: np.ndarray, n_axes: int, n_steps: int) -> None:
+        """Zero estimates (``v_i(0) = 0``, ``xihat_i(0) = 0``) for a run of ``n_steps`` holds.
+
+        Rows of ``Z``: v ``[0, n)``, xihat ``[n, n + nm)``, x ``[n + nm, 2n + nm)``,
+        u ``[2n + nm, 3n + nm)``, dhat ``[3n + nm, 4n + nm)``; ``Y`` has the
+        same first ``3n + nm`` rows (x and u as ``x_{k-1}``, ``u_{k-1}``), then
+        ``x_k`` (where ``Z`` has dhat), ``x0(t_k)`` and the ``v0`` increment.
+        Two buffers alternate as ``Y`` and ``Z``, so the state is never copied.
+        """
+        n, nm = self.n, self.n * self.m
+        self._buffers = [np.zeros((self.rows_in, n_axes)), np.zeros((self.rows_in, n_axes))]
+        self._current = 0
+        # x_{-1} = x_0 and u_{-1} = 0 with zero estimates make step 0 law (26) at zero state.
+        self._buffers[0][n + nm : 2 * n + nm] = x0
+        t = np.arange(n_steps + 1) * self.h
+        x_ref = self.reference.position(t)
+        dv0 = np.vstack([np.zeros((1, n_axes)), np.diff(self.reference.velocity_at(t), axis=0)])
+        self._inputs = np.ascontiguousarray(np.stack([x_ref, dv0], axis=1))  # (K + 1, 2, A)
+        self._x_ref = x_ref
+        self._x_rows = slice(3 * n + nm, 4 * n + nm)
+        self._input_rows = slice(4 * n + nm, 4 * n + nm + 2)
+        self._out_rows = 4 * n + nm
+        self.rows = {
+            "v": slice(0, n),
+            "x": slice(n + nm, 2 * n + nm),
+            "u": slice(2 * n + nm, 3 * n + nm),
+            "d_hat": slice(3 * n + nm, 4 * n + nm),
+        }
+        self._u_views = [buffer[self.rows["u"]] for buffer in self._buffers]
+
+    @property
+    def u(self) -> np.ndarray:
+        """Command ``u_k`` (n, A) of the last update (a view)."""
+        return self._u_views[self._current]
+
+    @property
+    def output_shape(self) -> tuple[int, int]:
+        """Shape of the output block ``Z``: ``(4 n + n m, A)``."""
+        return (self._out_rows, self._buffers[0].shape[1])
+
+    @property
+    def x_ref(self) -> np.ndarray:
+        """``x0`` at every sample of the run, shape (K + 1, A)."""
+        return self._x_ref
+
+    def update(self, k: int, x: np.ndarray, mode: int) -> np.ndarray:
+        """Sample ``k`` with positions ``x`` (n, A).
+
+        Returns
+        -------
+        ndarray, shape (4 n + n m, A)
+            ``Z = [v_k; xihat_k; x_k; u_k; dhat_k]`` (see ``rows``), a view
+            valid until the next call.
+        """
+        Y = self._buffers[self._current]
+        self._current ^= 1
+        Z = self._buffers[self._current][: self._out_rows]
+        Y[self._x_rows] = x
+        Y[self._input_rows] = self._inputs[k]
+        G = self._maps[mode]
+        if isinstance(G, np.ndarray):
+            np.matmul(G, Y, out=Z)
+        else:
+            Z[...] = G @ Y
+        return Z
+
+
+class StructuredDOBC:
+    """The same sampled-data DOBC for large teams, per agent and axis.
+
+    Every (agent, axis) pair carries the local state
+    ``s = [v, xihat (m), x_{k-1}, u_{k-1}]``; the only coupling between
+    agents is the consensus term. One step is a small dense map ``M``
+    (identical for every pair and mode) applied to ``[s, x_k, dv0]`` as one
+    ``(n A, m + 5) @ (m + 5, m + 4)`` product, plus
+    ``u += -L_bar x_k + b x0(t_k)`` with the mode's ``L_bar`` (dense up to
+    256 agents, CSR beyond): O(n + edges) per step.
+
+    Parameters are those of :class:`DOBCController`. Output blocks are
+    ``(n A, m + 4)`` with columns ``[v, xihat (m), x, u, dhat]``.
+    """
+
+    DENSE_LAPLACIAN_MAX = 256
+
+    def __init__(
+        self,
+        *,
+        graphs: tuple[Graph, ...],
+        reference: Reference,
+        exosystem: Exosystem,
+        K: np.ndarray,
+        gamma: float,
+        control_period: float,
+        observer: bool,
+    ) -> None:
+        self.graphs = tuple(graphs)
+        self.reference = reference
+        self.h = h = float(control_period)
+        n = self.graphs[0].n_agents
+        m = exosystem.order
+        K = np.array(K, dtype=float).reshape(-1)
+        C = exosystem.C
+        F = exosystem.W + np.outer(K, C)
+        transition, integral = expm_and_integral(F, h)
+        g = integral @ K
+        if not observer:
+            transition, g = np.zeros((m, m)), np.zeros(m)
+        gh = float(gamma) * h
+        self.n, self.m = n, m
+        q = m + 3  # local state: v, xihat, x_prev, u_prev
+        # Input columns: v | xihat (m) | x_prev | u_prev | x_k | dv0.
+        M_v = np.concatenate([[1 - gh], gh * C, [0.0, gh, 0.0, 1.0]])
+        M_xi = np.hstack([np.zeros((m, 1)), transition, (g / h)[:, None], g[:, None], (-g / h)[:, None], np.zeros((m, 1))])
+        M_x = np.zeros(q + 2)
+        M_x[q] = 1.0
+        M_d = C @ M_xi
+        M_u = M_v - M_d  # plus the consensus term, added per mode
+        M = np.vstack([M_v, M_xi, M_x, M_u, M_d])  # (q + 1, q + 2): outputs v, xihat, x, u, dhat
+        self._M_T = np.ascontiguousarray(M.T)
+        self.q = q
+        self.columns = {"v": 0, "x": m + 1, "u": m + 2, "d_hat": m + 3}
+        self._laplacians = [
+            g_.pinned_laplacian.toarray() if n <= self.DENSE_LAPLACIAN_MAX else g_.pinned_laplacian for g_ in self.graphs
+        ]
+        self._pinning = [g_.pinning[:, None] for g_ in self.graphs]
+
+    def reset(self, x0: np.ndarray, n_axes: int, n_steps: int) -> None:
+        """Zero estimates (``v_i(0) = 0``, ``xihat_i(0) = 0``) for a run of ``n_steps`` holds."""
+        n, q = self.n, self.q
+        self.n_axes = n_axes
+        self._in = np.zeros((n * n_axes, q + 2))
+        self._out = np.zeros((n * n_axes, q + 1))
+        self._in[:, q - 2] = np.asarray(x0).reshape(-1)  # x_{-1} = x_0, u_{-1} = 0
+        self._x_in = self._in[:, q].reshape(n, n_axes)
+        self._dv0_in = self._in[:, q + 1].reshape(n, n_axes)
+        self._u_out = self._out[:, self.columns["u"]].reshape(n, n_axes)
+        t = np.arange(n_steps + 1) * self.h
+        self._x_ref = self.reference.position(t)
+        self._dv0 = np.vstack([np.zeros((1, n_axes)), np.diff(self.reference.velocity_at(t), axis=0)])
+
+    @property
+    def output_shape(self) -> tuple[int, int]:
+        return self._out.shape
+
+    @property
+    def u(self) -> np.ndarray:
+        """Command ``u_k`` (n, A) of the last update (a view)."""
+        return self._u_out
+
+    @property
+    def x_ref(self) -> np.ndarray:
+        """``x0`` at every sample of the run, shape (K + 1, A)."""
+        return self._x_ref
+
+    def select(self, z: np.ndarray, name: str) -> np.ndarray:
+        """``name`` ("x", "v", "u", "d_hat") of output blocks ``(..., n A, m + 4)`` -> ``(..., n, A)``."""
+        column = z[..., self.columns[name]]
+        return column.reshape(column.shape[:-1] + (self.n, self.n_axes))
+
+    def update(self, k: int, x: np.ndarray, mode: int) -> np.ndarray:
+        """Sample ``k`` with positions ``x`` (n, A); returns the output block (a view, valid until the next call)."""
+        if k:  # carry v, xihat, x, u over as the next step's state
+            self._in[:, : self.q] = self._out[:, : self.q]
+        self._x_in[...] = x
+        self._dv0_in[...] = self._dv0[k]
+        np.matmul(self._in, self._M_T, out=self._out)
+        self._u_out += self._pinning[mode] * self._x_ref[k] - self._laplacians[mode] @ x
+        return self._out
+
+
+def make_controller(**parameters) -> "SampledDOBC | StructuredDOBC":
+    """The fastest exact implementation for the team size (same math, see the tests).
+
+    Small teams: one dense map per mode (:class:`SampledDOBC`); larger ones:
+    the per-agent structured form (:class:`StructuredDOBC`). Parameters are
+    those of :class:`DOBCController`.
+    """
+    n = parameters["graphs"][0].n_agents
+    return SampledDOBC(**parameters) if n <= SampledDOBC.DENSE_MAX_AGENTS else StructuredDOBC(**parameters)

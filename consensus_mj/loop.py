@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import DOBCController
-from .metrics import tracking_metrics
+from .control import make_controller
+from .metrics import MetricsAccumulator
 from .scenario import Setup
 
 __all__ = ["RunResult", "run_loop", "Interrupted", "ARRAY_KEYS"]
@@ -79,8 +79,16 @@ class RunResult:
         return arrays
 
 
+BLOCK_SAMPLES = 512  # samples buffered at full rate before metrics and decimation
+
+
 def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
     """Run ``setup`` on ``plant`` with the DOBC (or law (7) alone).
+
+    Every control sample goes through the metrics; the arrays keep every
+    ``recording.rate``-th sample (and the last one). Divergence is checked
+    every 50 ms of simulated time on the buffered samples; the run is cut at
+    the first sample beyond ``metrics.divergence_limit`` or not finite.
 
     Parameters
     ----------
@@ -102,9 +110,7 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
     T = n_steps + 1
     modes = setup.modes()
     t = np.arange(T) * h
-    x_ref = setup.reference.position(t)
-
-    controller = DOBCController(
+    controller = make_controller(
         graphs=setup.graphs,
         reference=setup.reference,
         exosystem=s.exosystem,
@@ -113,84 +119,134 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
         control_period=h,
         observer=dobc and s.observer,
     )
-    controller.reset(n, A)
     plant.reset(setup.initial_positions, s.xi0)
+    controller.reset(plant.positions(), A, n_steps)
+    x_ref = controller.x_ref
+    metrics = MetricsAccumulator(n, A, transient=s.transient, tolerance=s.settling_tolerance, axes=s.axes)
+    select = controller.select
+    keys = ("x", "v", "u", "d_hat")
 
-    rec = {key: np.zeros((T, n, A)) for key in ("x", "v", "u", "d", "d_hat")}
+    stride = s.record_stride
+    capacity = (T - 1) // stride + 2  # every stride-th sample, plus the last one
+    rec = {key: np.zeros((capacity, n, A)) for key in keys + ("d",)}
+    rec_index = np.zeros(capacity, dtype=np.int64)
     headings = getattr(plant, "headings", None)
-    heading = np.zeros((T, n)) if headings is not None and headings() is not None else None
+    has_heading = headings is not None and headings() is not None
+    rec_heading = np.zeros((capacity, n)) if has_heading else None
+    B = min(BLOCK_SAMPLES, T)
+    # Full-rate buffers: the controller's output block Z (holds x, v, u, dhat) and d.
+    buf_z = np.zeros((B,) + controller.output_shape)
+    buf_d = np.zeros((B, n, A))
+    buf_heading = np.zeros((B, n)) if has_heading else None
+    check_every = max(1, int(round(0.05 / h)))  # divergence and warnings: every 50 ms
+    limit = s.divergence_limit
+    mode_list = [int(m) for m in modes]
+
     events: list[tuple[float, str]] = [(0.0, f"start in topology mode {setup.graphs[modes[0]].name!r}")]
-    status = "ok"
-    interrupted_by = None
-    recorded = 0
+    status, interrupted_by = "ok", None
+    stored = 0  # rows of rec filled
+    block = 0  # sample index of buffer row 0
+    checked = 0  # samples checked for divergence
+    done = 0  # samples completely written
+
+    def flush(count: int, *, final: bool = False) -> None:
+        """Metrics over buffer rows [0, count), then keep the recorded ones."""
+        nonlocal stored, block, checked
+        span = slice(block, block + count)
+        z = buf_z[:count]
+        metrics.update(t[span], select(z, "x"), x_ref[span], buf_d[:count], select(z, "d_hat"))
+        chosen = np.arange(block, block + count)
+        chosen = chosen[chosen % stride == 0]
+        if final and count and (block + count - 1) % stride:
+            chosen = np.append(chosen, block + count - 1)  # the last sample of a run is always kept
+        at = slice(stored, stored + len(chosen))
+        rec_index[at] = chosen
+        for key in keys:
+            rec[key][at] = select(buf_z[chosen - block], key)
+        rec["d"][at] = buf_d[chosen - block]
+        if rec_heading is not None:
+            rec_heading[at] = buf_heading[chosen - block]
+        stored += len(chosen)
+        block += count
+        checked = block
+
+    def first_bad(count: int) -> int | None:
+        """Check buffer rows since the last check up to ``count``; return how many rows to keep."""
+        nonlocal checked
+        lo = checked - block
+        error = select(buf_z[lo:count], "x") - x_ref[block + lo : block + count, None, :]
+        worst = np.max(np.abs(error), axis=(1, 2))
+        checked = block + count
+        bad = np.flatnonzero(~(worst <= limit))  # NaN compares False: caught too
+        if bad.size == 0:
+            return None
+        row = lo + int(bad[0])
+        if np.isfinite(worst[bad[0]]):
+            events.append((t[block + row], f"diverged: tracking error {worst[bad[0]]:.3g} m exceeds metrics.divergence_limit = {limit} m"))
+            return row + 1  # keep the first sample beyond the limit
+        events.append((t[block + row], "diverged: non-finite position"))
+        return row
+
+    update, positions, disturbance, advance = controller.update, plant.positions, plant.disturbance, plant.advance
     started = time.perf_counter()
     try:
         for k in range(T):
-            x = plant.positions()
-            if not np.all(np.isfinite(x)):
-                status = "diverged"
-                events.append((t[k], "diverged: non-finite position"))
-                break
-            if k > 0 and modes[k] != modes[k - 1]:
-                events.append((t[k], f"switch to topology mode {setup.graphs[modes[k]].name!r}"))
-            out = controller.update(t[k], x, int(modes[k]))
-            rec["x"][k] = x
-            rec["v"][k] = out.v
-            rec["u"][k] = out.u
-            rec["d"][k] = plant.disturbance()
-            rec["d_hat"][k] = out.d_hat
-            if heading is not None:
-                heading[k] = headings()
-            recorded = k + 1
-            worst = float(np.max(np.abs(x - x_ref[k])))
-            if worst > s.divergence_limit:
-                status = "diverged"
-                events.append((t[k], f"diverged: tracking error {worst:.3g} m exceeds metrics.divergence_limit = {s.divergence_limit} m"))
-                break
+            j = k - block
+            mode = mode_list[k]
+            if k and mode != mode_list[k - 1]:
+                events.append((t[k], f"switch to topology mode {setup.graphs[mode].name!r}"))
+            buf_z[j] = update(k, positions(), mode)
+            buf_d[j] = disturbance()
+            if has_heading:
+                buf_heading[j] = headings()
+            done = k + 1
+            if done % check_every == 0 or k == n_steps or j == B - 1:
+                warning = plant.warning()
+                if warning:
+                    # MuJoCo resets a bad state: keep only what the previous check vouched for.
+                    status = "diverged"
+                    events.append((t[checked - 1] if checked else 0.0, f"diverged: {warning}"))
+                    done = checked
+                    break
+                keep = first_bad(j + 1)
+                if keep is not None:
+                    status = "diverged"
+                    done = block + keep
+                    break
             if k == n_steps:
                 break
-            plant.advance(out.u)
-            warning = plant.warning()
-            if warning:
-                status = "diverged"
-                events.append((t[k] + h, f"diverged: {warning}"))
-                break
+            if j == B - 1:
+                flush(B)
+            advance(controller.u)
     except Interrupted as stop:
-        status = "interrupted"
-        interrupted_by = stop.signal_name
-        events.append((t[recorded - 1] if recorded else 0.0, f"interrupted by {stop.signal_name}"))
+        status, interrupted_by = "interrupted", stop.signal_name
+        events.append((t[max(done - 1, 0)], f"interrupted by {stop.signal_name}"))
     except Exception as error:  # noqa: BLE001 - keep what was simulated, report the cause
         status = "error"
-        events.append((t[recorded - 1] if recorded else 0.0, f"error: {type(error).__name__}: {error}"))
+        events.append((t[max(done - 1, 0)], f"error: {type(error).__name__}: {error}"))
     wall = time.perf_counter() - started
+    if done > block:  # (a cut never reaches behind a flush: flushing is a check)
+        flush(done - block, final=True)
 
+    index = rec_index[:stored]
     result = RunResult(
-        t=t[:recorded],
-        x=rec["x"][:recorded],
-        x_ref=x_ref[:recorded],
-        v=rec["v"][:recorded],
-        u=rec["u"][:recorded],
-        d=rec["d"][:recorded],
-        d_hat=rec["d_hat"][:recorded],
-        mode=modes[:recorded],
+        t=t[index],
+        x=rec["x"][:stored],
+        x_ref=x_ref[index],
+        v=rec["v"][:stored],
+        u=rec["u"][:stored],
+        d=rec["d"][:stored],
+        d_hat=rec["d_hat"][:stored],
+        mode=modes[index],
         status=status,
         physics_steps=plant.physics_steps,
-        control_steps=max(recorded - 1, 0),
+        control_steps=max(done - 1, 0),
         wall_time_s=wall,
         plant=plant.kind,
         dobc=dobc and s.observer,
         events=events,
         interrupted_by=interrupted_by,
-        heading=None if heading is None else heading[:recorded],
+        heading=None if rec_heading is None else rec_heading[:stored],
     )
-    result.metrics = tracking_metrics(
-        t=result.t,
-        x=result.x,
-        x_ref=result.x_ref,
-        d=result.d,
-        d_hat=result.d_hat,
-        transient=s.transient,
-        tolerance=s.settling_tolerance,
-        axes=s.axes,
-    )
+    result.metrics = metrics.result()
     return result

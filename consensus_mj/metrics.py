@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["tracking_metrics", "settling_time", "rms"]
+__all__ = ["MetricsAccumulator", "tracking_metrics", "settling_time", "rms"]
 
 
 def rms(values: np.ndarray) -> float | None:
@@ -38,6 +38,104 @@ def settling_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float |
     return None if last + 1 >= len(t) else float(t[last + 1])
 
 
+class MetricsAccumulator:
+    """Tracking and estimation metrics computed block by block at full rate.
+
+    The loop feeds every control sample through :meth:`update` (in blocks),
+    so the metrics do not depend on how sparsely the arrays are stored.
+
+    Parameters
+    ----------
+    n_agents, n_axes : int
+    transient : float
+        Start of the evaluation window [s].
+    tolerance : float
+        Settling band [m].
+    axes : tuple of str
+    """
+
+    def __init__(self, n_agents: int, n_axes: int, *, transient: float, tolerance: float, axes: tuple[str, ...]) -> None:
+        self.transient, self.tolerance, self.axes = transient, tolerance, axes
+        self.count = 0  # samples seen
+        self.window_count = 0
+        self.sq_error = np.zeros((n_agents, n_axes))
+        self.sq_estimate = np.zeros((n_agents, n_axes))
+        self.sq_disturbance = np.zeros((n_agents, n_axes))
+        self.max_window = 0.0
+        self.last_outside: int | None = None  # sample index of the last |e| >= tolerance
+        self.first_t = None
+        self.final = None
+        self._t_after_outside = None
+
+    def update(self, t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, d: np.ndarray, d_hat: np.ndarray) -> None:
+        """Add samples: ``t (B,)``, ``x, d, d_hat (B, n, A)``, ``x_ref (B, A)``."""
+        if len(t) == 0:
+            return
+        error = x - x_ref[:, None, :]
+        window = t >= self.transient - 1e-9
+        if window.any():
+            err_w = error[window]
+            self.sq_error += np.einsum("tna,tna->na", err_w, err_w)
+            est_w = (d - d_hat)[window]
+            self.sq_estimate += np.einsum("tna,tna->na", est_w, est_w)
+            self.sq_disturbance += np.einsum("tna,tna->na", d[window], d[window])
+            self.max_window = max(self.max_window, float(np.max(np.abs(err_w))))
+            self.window_count += int(window.sum())
+        outside = np.flatnonzero(np.any(np.abs(error.reshape(len(t), -1)) >= self.tolerance, axis=1))
+        if self.first_t is None:
+            self.first_t = float(t[0])
+        if outside.size:
+            last = int(outside[-1])
+            self.last_outside = self.count + last
+            self._t_after_outside = float(t[last + 1]) if last + 1 < len(t) else None
+        elif self.last_outside is not None and self._t_after_outside is None:
+            self._t_after_outside = float(t[0])
+        self.final = np.abs(error[-1])
+        self.count += len(t)
+
+    def _rms(self, sq: np.ndarray) -> float | None:
+        if self.window_count == 0:
+            return None
+        return float(np.sqrt(sq.sum() / (self.window_count * sq.size)))
+
+    def settling_time(self) -> float | None:
+        """First time after which every ``|error|`` stays below the tolerance (None: never)."""
+        if self.count == 0:
+            return None
+        if self.last_outside is None:
+            return self.first_t
+        return self._t_after_outside
+
+    def result(self) -> dict:
+        """The ``tracking`` and ``disturbance`` sections of ``metrics.json``."""
+        n_agents = self.sq_error.shape[0]
+        wc = self.window_count
+        per_agent = [None if wc == 0 else float(np.sqrt(self.sq_error[i].sum() / (wc * len(self.axes)))) for i in range(n_agents)]
+        final = self.final
+        return {
+            "tracking": {
+                "rms_after_transient": self._rms(self.sq_error),
+                "max_abs_after_transient": self.max_window if wc else None,
+                "max_abs_final": float(np.max(final)) if final is not None else None,
+                "settling_time": self.settling_time(),
+                "settling_tolerance": self.tolerance,
+                "per_axis": {
+                    axis: {
+                        "rms_after_transient": self._rms(self.sq_error[:, a]),
+                        "max_abs_final": float(np.max(final[:, a])) if final is not None else None,
+                    }
+                    for a, axis in enumerate(self.axes)
+                },
+                "per_agent_rms_after_transient": per_agent,
+            },
+            "disturbance": {
+                "rms_estimation_error_after_transient": self._rms(self.sq_estimate),
+                "rms_disturbance_after_transient": self._rms(self.sq_disturbance),
+                "per_axis_rms_estimation_error": {axis: self._rms(self.sq_estimate[:, a]) for a, axis in enumerate(self.axes)},
+            },
+        }
+
+
 def tracking_metrics(
     *,
     t: np.ndarray,
@@ -49,7 +147,7 @@ def tracking_metrics(
     tolerance: float,
     axes: tuple[str, ...],
 ) -> dict:
-    """Metrics of a run, JSON-ready.
+    """Metrics of recorded arrays in one go (see :class:`MetricsAccumulator`).
 
     Parameters
     ----------
@@ -61,38 +159,7 @@ def tracking_metrics(
     tolerance : float
         Settling band [m].
     axes : tuple of str
-
-    Returns
-    -------
-    dict
-        ``tracking`` and ``disturbance`` sections with overall, per-axis and
-        per-agent figures; window figures are None when the window is empty.
     """
-    error = x - x_ref[:, None, :]
-    window = t >= transient - 1e-9
-    err_w = error[window]
-    est_w = (d - d_hat)[window]
-    n_agents = x.shape[1]
-    final = np.abs(error[-1]) if len(t) else np.zeros((n_agents, len(axes)))
-    return {
-        "tracking": {
-            "rms_after_transient": rms(err_w),
-            "max_abs_after_transient": float(np.max(np.abs(err_w))) if err_w.size else None,
-            "max_abs_final": float(np.max(final)) if len(t) else None,
-            "settling_time": settling_time(t, error, tolerance),
-            "settling_tolerance": tolerance,
-            "per_axis": {
-                axis: {
-                    "rms_after_transient": rms(err_w[..., a]),
-                    "max_abs_final": float(np.max(final[:, a])) if len(t) else None,
-                }
-                for a, axis in enumerate(axes)
-            },
-            "per_agent_rms_after_transient": [rms(err_w[:, i, :]) for i in range(n_agents)],
-        },
-        "disturbance": {
-            "rms_estimation_error_after_transient": rms(est_w),
-            "rms_disturbance_after_transient": rms(d[window]),
-            "per_axis_rms_estimation_error": {axis: rms(est_w[..., a]) for a, axis in enumerate(axes)},
-        },
-    }
+    acc = MetricsAccumulator(x.shape[1], x.shape[2], transient=transient, tolerance=tolerance, axes=axes)
+    acc.update(t, x, x_ref, d, d_hat)
+    return acc.result()

@@ -43,21 +43,28 @@ class IdealPlant:
     def reset(self, positions: np.ndarray, xi0: np.ndarray) -> None:
         """Start at ``positions`` (n, A) with exosystem states ``xi0`` (n, A, m)."""
         self.x = np.array(positions, dtype=float, copy=True)
-        self.xi = np.array(xi0, dtype=float, copy=True)
+        self.shape = self.x.shape
+        # (n A, m): 2-D products are one BLAS call (stacked 3-D ones are ~10x slower).
+        self._xi = np.array(xi0, dtype=float).reshape(-1, self.exosystem.order)
         self.physics_steps = 0
 
+    @property
+    def xi(self) -> np.ndarray:
+        """Exosystem states, shape (n, A, m) (a view)."""
+        return self._xi.reshape(*self.shape, -1)
+
     def positions(self) -> np.ndarray:
-        """Current positions, shape (n, A) (a copy)."""
-        return self.x.copy()
+        """Current positions, shape (n, A); the array is replaced, never changed, by advance."""
+        return self.x
 
     def disturbance(self) -> np.ndarray:
         """True disturbance ``d = C xi`` now, shape (n, A); for recording only."""
-        return self.exosystem.output(self.xi)
+        return (self._xi @ self.exosystem.C).reshape(self.shape)
 
     def advance(self, u: np.ndarray) -> None:
         """Hold ``u`` (n, A) for one control period."""
-        self.x = self.x + self.h * u + self.xi @ self._disturbance_integral
-        self.xi = self.xi @ self._transition.T
+        self.x = self.x + self.h * u + (self._xi @ self._disturbance_integral).reshape(self.shape)
+        self._xi = self._xi @ self._transition.T
         self.physics_steps += 1
 
     def warning(self) -> str | None:

@@ -1,5 +1,8 @@
 """The ``mujoco`` plant: a team of MJCF robots with velocity servos and wind.
 
+(``plant.wind = "qfrc_applied"`` puts the same force on the slide joints
+instead; see :class:`consensus_mj.scenario.PlantConfig`.)
+
 This is the only module that imports mujoco.
 
 Physics. Robot ``i`` on axis ``a`` is a mass on a slide joint with a
@@ -111,7 +114,8 @@ def build_team_xml(
     contacts : bool
         Robot-robot contacts.
     leader_position : ndarray, shape (2,), optional
-        Initial position of the (mocap, contact-free) leader marker.
+        Where to put the leader marker (a contact-free mocap body at x0(0); the
+        recordings show the moving leader).
     frame : (low, high) arrays of shape (2,), optional
         Region the camera should frame (default: the initial positions).
 
@@ -163,6 +167,10 @@ def build_team_xml(
                 if value is not None and value.startswith("robot"):
                     element.set(attribute, prefix + value[len("robot") :])
         body.set("pos", f"{_num(positions[i, 0])} {_num(positions[i, 1])} {_num(z0)}")
+        # ref = the body's initial coordinate: then qpos of a slide joint is the
+        # robot's world coordinate (qpos0 = ref puts it at its body position).
+        for axis, value in (("x", positions[i, 0]), ("y", positions[i, 1])):
+            body.find(f".//joint[@name='{prefix}_{axis}']").set("ref", _num(value))
         body.find("geom[@name='" + prefix + "_shell']").set("rgba", _rgba(colors[i]))
         worldbody.append(body)
         for act in actuator_templates:
@@ -186,6 +194,36 @@ def build_team_xml(
 
     ET.indent(arena, space="  ")
     return ET.tostring(arena, encoding="unicode") + "\n"
+
+
+class _regular_view:
+    """Read and write ``array.flat[index]`` for an (n, A) index array, through a
+    strided view when the indices are regular (one basic-slicing view costs
+    ~0.4 us against ~3 us for fancy indexing on MjData arrays)."""
+
+    def __init__(self, array: np.ndarray, index: np.ndarray) -> None:
+        self.array = array.reshape(-1)
+        self.index = np.asarray(index)
+        self.view = None
+        n, k = self.index.shape
+        start = int(self.index[0, 0])
+        row = int(self.index[1, 0] - self.index[0, 0]) if n > 1 else 1
+        col = int(self.index[0, 1] - self.index[0, 0]) if k > 1 else 1
+        regular = start + row * np.arange(n)[:, None] + col * np.arange(k)[None, :]
+        if row > 0 and col > 0 and np.array_equal(regular, self.index):
+            itemsize = self.array.itemsize
+            self.view = np.lib.stride_tricks.as_strided(
+                self.array[start:], shape=(n, k), strides=(row * itemsize, col * itemsize), writeable=True
+            )
+
+    def get(self) -> np.ndarray:
+        return self.view if self.view is not None else self.array[self.index]
+
+    def set(self, values: np.ndarray) -> None:
+        if self.view is not None:
+            self.view[...] = values
+        else:
+            self.array[self.index] = values
 
 
 class MujocoPlant:
@@ -266,14 +304,16 @@ class MujocoPlant:
             self.yaw_qpos = np.array([m.jnt_qposadr[name(J, f"agent_{i}_yaw")] for i in agents])
             self.yaw_ctrl = np.array([name(A_, f"agent_{i}_yaw") for i in agents])
             self.xy_ctrl = np.array([[name(A_, f"agent_{i}_v{a}") for a in SLIDE_AXES] for i in agents])
-        self.leader_mocap = m.body_mocapid[name(B_, "leader")]
-        self.origin = origin[:, self.axis_columns]
-        # Contiguous agent bodies 1..n allow a slice instead of fancy indexing.
-        self._bodies = (
-            slice(int(self.body_ids[0]), int(self.body_ids[-1]) + 1)
-            if np.array_equal(self.body_ids, np.arange(self.body_ids[0], self.body_ids[0] + s.n_agents))
-            else self.body_ids
-        )
+        # Views into MjData for the hot path where the layout allows (it does
+        # for the bundled robots); fancy indexing otherwise.
+        self._qpos = _regular_view(self.data.qpos, self.qpos_index)
+        self._ctrl = _regular_view(self.data.ctrl, self.ctrl_index)
+        if config.wind == "xfrc_applied":
+            body_rows = np.repeat(self.body_ids[:, None] * 6, s.n_axes, axis=1) + np.array(self.axis_columns)[None, :]
+            self._wind_out = _regular_view(self.data.xfrc_applied.reshape(-1), body_rows)
+        else:  # the same force on the slide joints: qfrc = J^T f, J = the joint axes
+            self._wind_out = _regular_view(self.data.qfrc_applied, self.qvel_index)
+        self.wind_target = config.wind
 
         # Wind: kv times the exact mean of d over each substep j of a hold,
         # d_mean_j = C Gamma_dt expm(W j dt) xi_k / dt  ->  xi_k @ wind_rows[j].
@@ -283,6 +323,7 @@ class MujocoPlant:
             rows.append(power.T @ gamma_dt.T @ self.exosystem.C / self.dt)
             power = phi_dt @ power
         self._wind_rows = np.array(rows)  # (S, m)
+        self._wind_gain = self.kv * self._wind_rows.T  # (m, S): forces = xi @ gain
         self._hold_transition = power  # expm(W h)
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
@@ -290,17 +331,27 @@ class MujocoPlant:
     def reset(self, positions: np.ndarray, xi0: np.ndarray) -> None:
         """Rest at ``positions`` (n, A), exosystem states ``xi0`` (n, A, m)."""
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[self.qpos_index] = np.asarray(positions, dtype=float) - self.origin
-        self.data.mocap_pos[self.leader_mocap, self.axis_columns] = self.reference.position(0.0)
+        self._qpos.set(positions)  # qpos of the slide joints is the world coordinate (ref)
         mujoco.mj_forward(self.model, self.data)
-        self.xi = np.array(xi0, dtype=float, copy=True)
+        # Exosystem states as one (n A, m) matrix: 2-D products are one BLAS
+        # call, stacked (n, A, m) ones cost ~10x more at n = 1000. Outputs go
+        # to preallocated buffers with views made once (the hot path).
+        n, A, S = self.n_agents, self.n_axes, self.substeps
+        self._xi = np.array(xi0, dtype=float).reshape(-1, self.exosystem.order)
+        self._xi_next = np.empty_like(self._xi)
+        self._hold_T = np.ascontiguousarray(self._hold_transition.T)
+        self._wind_gain_T = np.ascontiguousarray(self._wind_gain.T)  # (S, m)
+        self._forces = np.empty((S, n * A))
+        self._force_views = [self._forces[j].reshape(n, A) for j in range(S)]
+        self._d = np.empty(n * A)
+        self._d_view = self._d.reshape(n, A)
         self.time = 0.0
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
 
     def positions(self) -> np.ndarray:
-        """Robot positions from ``qpos``, shape (n, A)."""
-        return self.origin + self.data.qpos[self.qpos_index]
+        """Robot positions, shape (n, A): a view of ``qpos``, valid until the next step."""
+        return self._qpos.get()
 
     def velocities(self) -> np.ndarray:
         """Robot velocities from ``qvel``, shape (n, A)."""
@@ -310,29 +361,41 @@ class MujocoPlant:
         """Yaw of each planar robot [rad], shape (n,); None for point masses."""
         return self.data.qpos[self.yaw_qpos] if self.planar else None
 
+    @property
+    def xi(self) -> np.ndarray:
+        """Exosystem states, shape (n, A, m) (a view)."""
+        return self._xi.reshape(self.n_agents, self.n_axes, -1)
+
     def disturbance(self) -> np.ndarray:
-        """Wind disturbance ``d = C xi`` now, shape (n, A); for recording only."""
-        return self.exosystem.output(self.xi)
+        """Wind disturbance ``d = C xi`` now, shape (n, A); for recording only (a view, valid until the next call)."""
+        np.matmul(self._xi, self.exosystem.C, out=self._d)
+        return self._d_view
 
     def wind_forces(self) -> np.ndarray:
-        """Forces of the coming hold's substeps, shape (S, n, A) [N]."""
-        return self.kv * np.einsum("nam,sm->sna", self.xi, self._wind_rows)
+        """Forces of the coming hold's substeps, shape (S, n, A) [N] (a view, valid until the next step)."""
+        np.matmul(self._wind_gain_T, self._xi.T, out=self._forces)
+        return self._forces.reshape(self.substeps, self.n_agents, self.n_axes)
 
     def advance(self, u: np.ndarray) -> None:
         """Hold the velocity commands ``u`` (n, A) for one control period."""
-        d = self.data
-        d.ctrl[self.ctrl_index] = u
+        model, data, step = self.model, self.data, mujoco.mj_step
+        self._ctrl.set(u)
         if self.planar:
             self._steer()
-        forces = self.wind_forces()
-        columns = self.axis_columns
-        for j in range(self.substeps):
-            d.xfrc_applied[self._bodies, columns] = forces[j]
-            mujoco.mj_step(self.model, d)
-        self.xi = self.xi @ self._hold_transition.T
+        np.matmul(self._wind_gain_T, self._xi.T, out=self._forces)
+        view = self._wind_out.view
+        if view is not None:
+            for force in self._force_views:
+                view[...] = force
+                step(model, data)
+        else:
+            for force in self._force_views:
+                self._wind_out.set(force)
+                step(model, data)
+        np.matmul(self._xi, self._hold_T, out=self._xi_next)
+        self._xi, self._xi_next = self._xi_next, self._xi
         self.time += self.h
         self.physics_steps += self.substeps
-        d.mocap_pos[self.leader_mocap, columns] = self.reference.position(self.time)
 
     def _steer(self) -> None:
         """Point each planar robot's yaw target along its commanded velocity."""
@@ -346,11 +409,17 @@ class MujocoPlant:
         d.ctrl[self.yaw_ctrl[moving]] = target[moving]
 
     def warning(self) -> str | None:
-        """A MuJoCo warning raised since the last call, or None."""
+        """A MuJoCo warning raised since the last call, or None.
+
+        A warning such as mjWARN_BADQACC makes MuJoCo reset the state, so
+        samples taken since the previous call are not trustworthy.
+        """
         counts = self.data.warning.number  # one vectorized read of every counter
-        if not np.any(counts > self._warnings):
+        if not counts.any():  # counters start at 0 after reset and only grow
             return None
         new = np.flatnonzero(counts > self._warnings)
+        if new.size == 0:
+            return None
         self._warnings = np.array(counts, dtype=np.int64)
         if new.size == 0:
             return None

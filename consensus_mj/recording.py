@@ -10,10 +10,11 @@ Entity layout under a run's root (``""`` for one run, ``dobc/`` and
 * ``world/``: ``agents`` (one colour per agent), ``trails`` (the last
   seconds of each path), ``leader`` (gold) and ``leader_path``, ``wind``
   (force arrows), ``heading`` (planar robots), ``floor``;
-* ``plots/``: ``position/<axis>/{agent_i, reference}`` (Figures 2, 3, 5),
-  ``disturbance/<axis>/agent_i/{true, estimate}`` (Figure 4),
-  ``error/<axis>/{agent_i, rms, max_abs}``,
-  ``leader_velocity/<axis>/{agent_i, v0}``;
+* ``plots/``: one entity per quantity and axis whose lines are the first
+  agents, then the references: ``position/<axis>`` (agents, x0: Figures 2,
+  3, 5), ``disturbance/<axis>`` (d and d_hat of each agent, interleaved:
+  Figure 4), ``error/<axis>`` (agents, team rms, team max),
+  ``leader_velocity/<axis>`` (agents, v0);
 * ``comm/graph``: the directed communication graph with the leader as node
   ``0``, logged at the start and at every switch;
 * ``events``: switches, warnings, divergence, interruption;
@@ -41,8 +42,9 @@ WORLD_RATE_HZ = 50.0
 # at most TRAIL_POINTS points per frame over the team (large teams get
 # coarser trails, so the file grows with n only up to that budget).
 TRAIL_SECONDS, TRAIL_RATE_HZ, TRAIL_POINTS = 3.0, 10.0, 1200
-# Rows per send_columns call.
+# Rows per send_columns call (time series), and points per chunk of 3D frames.
 CHUNK_ROWS = 20_000
+FRAME_CHUNK_ITEMS = 20_000
 ROBOT_RADIUS = 0.15  # m, models/*_robot.xml
 ROBOT_HEIGHT = 0.051  # m, body centre above the floor
 ESTIMATE_ALPHA = 0.55  # estimates are drawn as a lighter shade of the agent colour
@@ -64,6 +66,7 @@ class _Logger:
         self.root = root
         self.t = t
         self.steps = np.arange(len(t))
+        self._chunks: dict[int, list] = {}
 
     def path(self, name: str) -> str:
         return f"{self.root}{name}"
@@ -74,18 +77,30 @@ class _Logger:
             rr.TimeColumn("step", sequence=self.steps[rows]),
         ]
 
-    def scalars(self, name: str, values: np.ndarray, *, color, label: str, width: float = 1.5) -> None:
-        """One time series at full recording rate, styled once (static)."""
+    def chunk_indexes(self, start: int) -> list:
+        """Index columns of the time-series chunk starting at ``start`` (built once, shared)."""
+        if start not in self._chunks:
+            self._chunks[start] = self.indexes(slice(start, start + CHUNK_ROWS))
+        return self._chunks[start]
+
+    def series(self, name: str, values: np.ndarray, *, colors: list, labels: list[str], widths: list[float]) -> None:
+        """Time series ``values (T, k)`` as one entity of k lines, styled once (static)."""
         path = self.path(name)
-        self.rec.log(path, rr.SeriesLines(colors=[color], names=[label], widths=[width]), static=True)
+        self.rec.log(path, rr.SeriesLines(colors=colors, names=labels, widths=widths), static=True)
         for start in range(0, len(self.t), CHUNK_ROWS):
             rows = slice(start, start + CHUNK_ROWS)
-            self.rec.send_columns(path, indexes=self.indexes(rows), columns=rr.Scalars.columns(scalars=values[rows]))
+            self.rec.send_columns(path, indexes=self.chunk_indexes(start), columns=rr.Scalars.columns(scalars=values[rows]))
 
-    def per_frame(self, name: str, frames: np.ndarray, columns_for) -> None:
-        """Columns of one batch per frame: ``columns_for(frame_rows)`` gives the column list."""
+    def per_frame(self, name: str, frames: np.ndarray, columns_for, *, items: int) -> None:
+        """Columns of one batch per frame: ``columns_for(frame_rows)`` gives the column list.
+
+        ``items`` (points per frame) sizes the chunks to about FRAME_CHUNK_ITEMS
+        points: rerun's checks of a chunk grow faster than linearly with its rows
+        (``rerun rrd verify`` took 14 s for one 2000-row chunk of trails, 0.4 s in
+        50-row chunks).
+        """
         path = self.path(name)
-        per_chunk = max(1, CHUNK_ROWS // 10)
+        per_chunk = int(np.clip(FRAME_CHUNK_ITEMS // max(items, 1), 4, CHUNK_ROWS // 10))
         for start in range(0, len(frames), per_chunk):
             rows = frames[start : start + per_chunk]
             self.rec.send_columns(path, indexes=self.indexes(rows), columns=columns_for(rows))
@@ -127,27 +142,38 @@ def _graph(log: _Logger, setup, result) -> None:
     if len(result.t) == 0:
         return
     changes = np.concatenate([[0], np.flatnonzero(np.diff(result.mode)) + 1])
+    batches = []
     for k in changes:
         graph = setup.graphs[int(result.mode[k])]
         # Information flows sender -> receiver; the leader feeds the pinned agents.
         edges = [(str(j + 1), str(i + 1)) for i, j in zip(graph.receivers.tolist(), graph.senders.tolist())]
         edges += [("0", str(i + 1)) for i in np.flatnonzero(graph.pinning > 0).tolist()]
-        log.rec.set_time("sim_time", duration=float(result.t[k]))
-        log.rec.set_time("step", sequence=int(k))
-        log.rec.log(log.path("comm/graph"), rr.GraphEdges(edges, graph_type="directed"))
-    log.rec.reset_time()
+        batches.append(edges)
+    log.rec.log(log.path("comm/graph"), rr.GraphEdges.from_fields(graph_type="directed"), static=True)
+    log.rec.send_columns(
+        log.path("comm/graph"),
+        indexes=log.indexes(changes),
+        columns=rr.GraphEdges.columns(edges=[e for batch in batches for e in batch]).partition(lengths=[len(b) for b in batches]),
+    )
 
 
 def _events(log: _Logger, result) -> None:
-    for t, text in result.events:
-        level = rr.TextLogLevel.INFO
+    if not result.events:
+        return
+    levels = []
+    for _, text in result.events:
         if text.startswith(("diverged", "error")):
-            level = rr.TextLogLevel.ERROR
+            levels.append(rr.TextLogLevel.ERROR)
         elif text.startswith(("interrupted", "MuJoCo")):
-            level = rr.TextLogLevel.WARN
-        log.rec.set_time("sim_time", duration=float(t))
-        log.rec.log(log.path("events"), rr.TextLog(text, level=level))
-    log.rec.reset_time()
+            levels.append(rr.TextLogLevel.WARN)
+        else:
+            levels.append(rr.TextLogLevel.INFO)
+    times = np.array([t for t, _ in result.events], dtype=float)
+    log.rec.send_columns(
+        log.path("events"),
+        indexes=[rr.TimeColumn("sim_time", duration=times)],
+        columns=rr.TextLog.columns(text=[text for _, text in result.events], level=levels),
+    )
 
 
 def _world(log: _Logger, setup, result) -> None:
@@ -169,11 +195,12 @@ def _world(log: _Logger, setup, result) -> None:
         "world/agents",
         frames,
         lambda rows: rr.Points3D.columns(positions=points[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)),
+        items=n,
     )
 
     leader = _xyz(result.x_ref, axes, ROBOT_HEIGHT + 0.2)  # (T, 3)
     log.rec.log(log.path("world/leader"), rr.Points3D.from_fields(colors=[LEADER_COLOR], radii=[0.09], labels=["leader"]), static=True)
-    log.per_frame("world/leader", frames, lambda rows: rr.Points3D.columns(positions=leader[rows]))
+    log.per_frame("world/leader", frames, lambda rows: rr.Points3D.columns(positions=leader[rows]), items=1)
     if len(result.t):
         t_path = np.linspace(0.0, s.duration, 1200)
         path = _xyz(setup.reference.position(t_path), axes, 0.005)
@@ -194,13 +221,12 @@ def _world(log: _Logger, setup, result) -> None:
         log.rec.log(log.path("world/trails"), rr.LineStrips3D.from_fields(colors=[_rgba(c, 0.8) for c in colors], radii=np.full(n, 0.02)), static=True)
 
         def trails(rows):
-            strips = []
-            for k in rows:
-                past = np.arange(max(0, k - length * stride), k + 1, stride)
-                strips.extend(points[past, i] for i in range(n))
+            # Fixed-length strips (early frames repeat the first point), gathered in one go.
+            past = np.maximum(rows[:, None] - stride * np.arange(length, -1, -1)[None, :], 0)  # (F, L)
+            strips = points[past].transpose(0, 2, 1, 3).reshape(len(rows) * n, length + 1, 3)
             return rr.LineStrips3D.columns(strips=strips).partition(lengths=[n] * len(rows))
 
-        log.per_frame("world/trails", trail_frames, trails)
+        log.per_frame("world/trails", trail_frames, trails, items=n * (length + 1))
 
     # Wind: the force kv d (N) drawn as an arrow of 1 m per 1 m/s of d.
     wind = _xyz(result.d, axes, 0.0)
@@ -209,6 +235,7 @@ def _world(log: _Logger, setup, result) -> None:
         "world/wind",
         frames,
         lambda rows: rr.Arrows3D.columns(vectors=wind[rows].reshape(-1, 3), origins=(points[rows] + [0, 0, 0.07]).reshape(-1, 3)).partition(lengths=[n] * len(rows)),
+        items=2 * n,
     )
 
     if result.heading is not None:
@@ -218,31 +245,45 @@ def _world(log: _Logger, setup, result) -> None:
             "world/heading",
             frames,
             lambda rows: rr.Arrows3D.columns(vectors=direction[rows].reshape(-1, 3), origins=(points[rows] + [0, 0, 0.06]).reshape(-1, 3)).partition(lengths=[n] * len(rows)),
+            items=2 * n,
         )
 
 
 def _plots(log: _Logger, setup, result) -> None:
+    """One entity per quantity and axis; its lines are the shown agents, then the references."""
     s = setup.scenario
     n = s.n_agents
     colors = agent_colors(n)
-    shown = range(min(n, PLOTTED_AGENTS))
+    shown = list(range(min(n, PLOTTED_AGENTS)))
+    agent_rgba = [_rgba(colors[i]) for i in shown]
+    names = [f"agent {i + 1}" for i in shown]
+    thin = [1.5] * len(shown)
     error = result.x - result.x_ref[:, None, :]
     v0 = setup.reference.velocity_at(result.t)
-    gold = _rgba(LEADER_COLOR)
+    gold, white, grey = _rgba(LEADER_COLOR), [230, 230, 230, 255], [150, 150, 150, 255]
     for a, axis in enumerate(s.axes):
-        log.scalars(f"plots/position/{axis}/reference", result.x_ref[:, a], color=gold, label=f"x0 ({axis})", width=3.0)
-        log.scalars(f"plots/leader_velocity/{axis}/v0", v0[:, a], color=gold, label=f"v0 ({axis})", width=3.0)
-        log.scalars(f"plots/error/{axis}/rms", np.sqrt(np.mean(error[:, :, a] ** 2, axis=1)), color=[230, 230, 230, 255], label=f"team rms ({axis})", width=2.5)
-        log.scalars(f"plots/error/{axis}/max_abs", np.max(np.abs(error[:, :, a]), axis=1), color=[150, 150, 150, 255], label=f"team max |e| ({axis})", width=1.5)
-        for i in shown:
-            color, name = _rgba(colors[i]), f"agent {i + 1}"
-            log.scalars(f"plots/position/{axis}/agent_{i + 1}", result.x[:, i, a], color=color, label=f"{name} ({axis})")
-            log.scalars(f"plots/error/{axis}/agent_{i + 1}", error[:, i, a], color=color, label=f"{name} x - x0 ({axis})")
-            log.scalars(f"plots/leader_velocity/{axis}/agent_{i + 1}", result.v[:, i, a], color=color, label=f"{name} v ({axis})")
-            log.scalars(f"plots/disturbance/{axis}/agent_{i + 1}/true", result.d[:, i, a], color=color, label=f"{name} d ({axis})", width=2.0)
-            log.scalars(
-                f"plots/disturbance/{axis}/agent_{i + 1}/estimate", result.d_hat[:, i, a], color=_rgba(_lighter(colors[i])), label=f"{name} d_hat ({axis})", width=1.0
-            )
+        log.series(
+            f"plots/position/{axis}", np.column_stack([result.x[:, shown, a], result.x_ref[:, a]]),
+            colors=agent_rgba + [gold], labels=[f"{k} ({axis})" for k in names] + [f"x0 ({axis})"], widths=thin + [3.0],
+        )
+        log.series(
+            f"plots/error/{axis}",
+            np.column_stack([error[:, shown, a], np.sqrt(np.mean(error[:, :, a] ** 2, axis=1)), np.max(np.abs(error[:, :, a]), axis=1)]),
+            colors=agent_rgba + [white, grey], labels=[f"{k} x - x0 ({axis})" for k in names] + [f"team rms ({axis})", f"team max |x - x0| ({axis})"],
+            widths=thin + [2.5, 1.5],
+        )
+        # Interleaved: agent i true (its colour, wide), then its estimate (lighter, thin).
+        pairs = np.stack([result.d[:, shown, a], result.d_hat[:, shown, a]], axis=2).reshape(len(result.t), -1)
+        log.series(
+            f"plots/disturbance/{axis}", pairs,
+            colors=[c for i in shown for c in (_rgba(colors[i]), _rgba(_lighter(colors[i])))],
+            labels=[label for k in names for label in (f"{k} d ({axis})", f"{k} d_hat ({axis})")],
+            widths=[w for _ in shown for w in (2.0, 1.0)],
+        )
+        log.series(
+            f"plots/leader_velocity/{axis}", np.column_stack([result.v[:, shown, a], v0[:, a]]),
+            colors=agent_rgba + [gold], labels=[f"{k} v ({axis})" for k in names] + [f"v0 ({axis})"], widths=thin + [3.0],
+        )
 
 
 def _summary_markdown(setup, result, report: dict, metrics: dict, title: str) -> str:

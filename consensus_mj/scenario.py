@@ -42,6 +42,7 @@ MAX_AGENTS = 2000
 MAX_RECORD_BYTES = 8 * 2**30
 PLANT_KINDS = ("ideal", "mujoco")
 ROBOT_MODELS = ("point_mass", "planar")
+WIND_TARGETS = ("xfrc_applied", "qfrc_applied")
 
 
 class ScenarioError(ValueError):
@@ -233,6 +234,13 @@ class PlantConfig:
         Physics timestep [s]; the control period must be a multiple.
     contacts : bool
         Robot-robot contacts (off: the paper has no collision avoidance).
+    wind : {"xfrc_applied", "qfrc_applied"}
+        Where the wind force goes: a world-frame force at each body's centre
+        of mass (default), or the same force as generalized forces on the
+        slide joints. For these robots (world-aligned slides, centre of mass
+        on the yaw axis) the two are the same physics, ``qfrc = J^T f``;
+        MuJoCo's handling of ``xfrc_applied`` costs about a third of a bare
+        step for large teams, ``qfrc_applied`` almost nothing.
     """
 
     kind: str = "ideal"
@@ -241,6 +249,7 @@ class PlantConfig:
     mass: float = 1.0
     timestep: float = 0.002
     contacts: bool = False
+    wind: str = "xfrc_applied"
 
 
 @dataclass(frozen=True)
@@ -299,6 +308,14 @@ class Scenario:
     settling_tolerance: float
     divergence_limit: float
     regression: dict = field(default_factory=dict)
+    recording_rate: float | None = None
+
+    @property
+    def record_stride(self) -> int:
+        """Control samples per stored sample (``recording.rate``; 1 = every sample)."""
+        if self.recording_rate is None:
+            return 1
+        return int(round(1.0 / (self.recording_rate * self.control_period)))
 
     @property
     def n_axes(self) -> int:
@@ -400,6 +417,7 @@ _TOP_KEYS = (
     "observer",
     "plant",
     "metrics",
+    "recording",
     "regression",
 )
 
@@ -472,6 +490,7 @@ def parse_scenario(
     plant = _plant(top, base_dir)
 
     metrics = top.sub("metrics", ("settling_tolerance", "divergence_limit"))
+    recording = top.sub("recording", ("rate",))
     scenario = Scenario(
         name=name,
         source=source,
@@ -503,6 +522,7 @@ def parse_scenario(
         settling_tolerance=metrics.number("settling_tolerance", 0.05, positive=True),
         divergence_limit=metrics.number("divergence_limit", 1e3, positive=True),
         regression=_regression(top),
+        recording_rate=recording.number("rate", positive=True) if recording.has("rate") else None,
     )
     _check_timing(scenario)
     return scenario
@@ -517,12 +537,20 @@ def _check_timing(s: Scenario) -> None:
         fail("duration", f"expected a whole number of control periods ({s.control_period} s), got {s.duration} s")
     if round(steps) > 50_000_000:
         fail("controller.control_period", f"{round(steps)} control steps is more than 5e7")
-    record_bytes = 5 * 8 * (round(steps) + 1) * s.n_agents * s.n_axes
+    if s.recording_rate is not None:
+        per_sample = s.recording_rate * s.control_period  # stored samples per control sample
+        stride = 1.0 / per_sample
+        if per_sample > 1 + 1e-9 or abs(stride - round(stride)) > 1e-6 * stride:
+            fail(
+                "recording.rate",
+                f"expected the control rate {1 / s.control_period:g} Hz divided by a whole number, got {s.recording_rate:g} Hz",
+            )
+    record_bytes = 5 * 8 * (round(steps) // s.record_stride + 2) * s.n_agents * s.n_axes
     if record_bytes > MAX_RECORD_BYTES:
         fail(
             "duration",
             f"the recorded arrays would take {record_bytes / 2**30:.1f} GiB (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB): "
-            "shorten the run or lengthen controller.control_period",
+            "shorten the run, lower recording.rate or lengthen controller.control_period",
         )
     if not s.transient < s.duration:
         fail("transient", f"expected a time in [0, duration = {s.duration}) s, got {s.transient}")
@@ -785,7 +813,7 @@ def _observer(top: _Reader, W: np.ndarray, C: np.ndarray):
 
 
 def _plant(top: _Reader, base_dir: Path | None) -> PlantConfig:
-    plant = top.sub("plant", ("kind", "robot", "kv", "mass", "timestep", "contacts"))
+    plant = top.sub("plant", ("kind", "robot", "kv", "mass", "timestep", "contacts", "wind"))
     defaults = PlantConfig()
     robot = plant.string("robot", defaults.robot)
     if robot not in ROBOT_MODELS:
@@ -802,6 +830,7 @@ def _plant(top: _Reader, base_dir: Path | None) -> PlantConfig:
         mass=plant.number("mass", defaults.mass, positive=True),
         timestep=plant.number("timestep", defaults.timestep, positive=True),
         contacts=plant.boolean("contacts", defaults.contacts),
+        wind=plant.string("wind", defaults.wind, choices=WIND_TARGETS),
     )
     if config.timestep < 1e-6 or config.timestep > 0.1:
         plant.fail(plant.key("timestep"), f"expected a timestep in [1e-6, 0.1] s, got {config.timestep}")

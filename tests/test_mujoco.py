@@ -205,3 +205,13 @@ def test_divergence_stops_with_exit_3_and_keeps_data(tmp_path):
     with np.load(out / "trajectory.npz") as data:
         assert 1 < data["t"].shape[0] < 6001
         assert np.all(np.isfinite(data["x"]))
+
+
+@pytest.mark.parametrize("name", ["paper-case2-dobc", "planar-team"])
+def test_wind_as_qfrc_applied_is_the_same_physics(name):
+    scenario = load_scenario(name).replace(duration=10.0)
+    via_xfrc = simulate(scenario)
+    plant = type(scenario.plant)(**{**scenario.plant.__dict__, "wind": "qfrc_applied"})
+    via_qfrc = simulate(scenario.replace(plant=plant))
+    np.testing.assert_allclose(via_qfrc.x, via_xfrc.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(via_qfrc.u, via_xfrc.u, rtol=0, atol=1e-8)

@@ -55,10 +55,12 @@ def test_tracking_error_column_equals_the_arrays(recorded_run):
         error = data["x"] - data["x_ref"][:, None, :]
         t = data["t"]
     for axis, a in (("x", 0), ("y", 1)):
+        times, values = entity_rows(path, f"/plots/error/{axis}", "Scalars:scalars")
+        values = np.array(values)  # (T, agents + team rms + team max)
+        np.testing.assert_allclose(times, t, atol=1e-9)
         for agent in (1, 4):
-            times, values = entity_rows(path, f"/plots/error/{axis}/agent_{agent}", "Scalars:scalars")
-            np.testing.assert_allclose(times, t, atol=1e-9)
-            np.testing.assert_allclose(np.concatenate(values), error[:, agent - 1, a], rtol=1e-6, atol=1e-12)
+            np.testing.assert_allclose(values[:, agent - 1], error[:, agent - 1, a], rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(values[:, 4], np.sqrt(np.mean(error[:, :, a] ** 2, axis=1)), rtol=1e-6, atol=1e-12)
 
 
 def test_topology_switches_appear_at_their_sim_time(recorded_run):
@@ -80,8 +82,8 @@ def test_blueprint_and_content_are_there(recorded_run):
     assert len(list(reader.store(store=reader.blueprints()[0]).stream())) > 0
     found = entities(path)
     for entity in ("/world/agents", "/world/leader", "/world/leader_path", "/world/trails", "/world/wind", "/world/floor",
-                   "/plots/position/x/reference", "/plots/disturbance/y/agent_2/estimate",
-                   "/plots/leader_velocity/x/v0", "/comm/graph", "/events", "/summary"):
+                   "/plots/position/x", "/plots/disturbance/y", "/plots/error/y",
+                   "/plots/leader_velocity/x", "/comm/graph", "/events", "/summary"):
         assert entity in found, entity
     _, summary = entity_rows(path, "/summary", "TextDocument:text")
     assert summary == []  # static only
@@ -111,7 +113,7 @@ def test_compare_holds_both_runs(tmp_path):
     assert metrics["runs"]["dobc"]["dobc"] is True and metrics["runs"]["open"]["dobc"] is False
     assert metrics["dobc_improvement"] > 1.0
     found = entities(out / "recording.rrd")
-    assert {"/dobc/world/agents", "/open/world/agents", "/dobc/plots/error/x/agent_1", "/open/plots/error/x/agent_1"} <= found
+    assert {"/dobc/world/agents", "/open/world/agents", "/dobc/plots/error/x", "/open/plots/error/x"} <= found
     with np.load(out / "trajectory_dobc.npz") as a, np.load(out / "trajectory_open.npz") as b:
         np.testing.assert_array_equal(a["x"][0], b["x"][0])  # identical initial conditions
         np.testing.assert_array_equal(a["d"][0], b["d"][0])  # and disturbances
@@ -126,7 +128,10 @@ def _start(args, cwd):
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signal_mid_run_leaves_valid_files(tmp_path, sig, code):
     out = tmp_path / "sig"
-    proc = _start(["run", "paper-case2-dobc", "--duration", "6000", "--out", str(out)], tmp_path)
+    # Stored at 10 Hz so that the interrupted recording stays small (rrd verify is slow on big files).
+    path = tmp_path / "long.toml"
+    path.write_text((scenarios_dir() / "paper-case2-dobc.toml").read_text() + "\n[recording]\nrate = 10.0\n")
+    proc = _start(["run", str(path), "--duration", "6000", "--out", str(out)], tmp_path)
     line = proc.stdout.readline()
     assert "simulating" in line
     time.sleep(1.5)  # well inside the 6000 s run

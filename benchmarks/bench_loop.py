@@ -1,0 +1,175 @@
+"""Closed loop against bare MuJoCo stepping, for N = 4, 100 and 1000 robots.
+
+For each team size the team model is built once; then, in the same process
+and interleaved, it times (a) a bare loop of ``mj_step`` on that compiled
+model for the same number of physics steps and (b) the full closed-loop run
+(controller, observer, wind, arrays and metrics: ``run_loop``) followed by
+writing the ``.rrd`` recording. Medians over the repeats are reported.
+
+It also runs a 60 s, 1000-robot ``consensus-mj run swarm-1000`` in a child
+process and reads its peak resident memory.
+
+Usage::
+
+    python benchmarks/bench_loop.py [--repeats 5] [--json benchmarks/results.json] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from consensus_mj import load_scenario
+from consensus_mj.analysis import analyze_setup
+from consensus_mj.api import make_plant
+from consensus_mj.cli import run_metrics
+from consensus_mj.loop import run_loop
+from consensus_mj.recording import write_recording
+
+# (team size, bundled scenario, simulated seconds per repeat)
+CASES = [(4, "paper-case2-dobc", 60.0), (100, "swarm-100", 20.0), (1000, "swarm-1000", 6.0)]
+TARGET_RATIO = {4: 2.0, 100: 1.3, 1000: 1.3}
+
+
+def bare_steps(model: mujoco.MjModel, steps: int, *, wind_bodies: int = 0) -> float:
+    """Seconds for ``steps`` calls of mj_step on a fresh MjData.
+
+    ``wind_bodies > 0`` sets a constant nonzero ``xfrc_applied`` on bodies
+    1..wind_bodies first: MuJoCo's own cost of external forces, the floor of
+    any loop that applies a wind through ``xfrc_applied``.
+    """
+    data = mujoco.MjData(model)
+    data.xfrc_applied[1 : wind_bodies + 1, :2] = 1.0
+    started = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    return time.perf_counter() - started
+
+
+def full_run(setup, out: Path) -> tuple[float, float, int]:
+    """(loop seconds, recording seconds, physics steps) of one closed-loop run."""
+    plant = make_plant(setup, "mujoco")  # builds and compiles the team (not timed)
+    result = run_loop(setup, plant, dobc=True)
+    if result.status != "ok":
+        raise RuntimeError(f"benchmark run ended {result.status}: {result.events[-1]}")
+    report = analyze_setup(setup)  # cached eigenvalues: cheap after the first call
+    metrics = run_metrics(setup, result)
+    out.mkdir(parents=True)
+    started = time.perf_counter()
+    write_recording(out / "recording.rrd", [("", "DOBC", setup, result, report, metrics)])
+    return result.wall_time_s, time.perf_counter() - started, result.physics_steps
+
+
+def peak_memory_of_a_60s_1000_robot_run() -> float:
+    """Peak RSS [GiB] of ``consensus-mj run swarm-1000`` (60 s, recording on) in a child."""
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run(
+            [sys.executable, "-m", "consensus_mj", "run", "swarm-1000", "--out", str(Path(tmp) / "run")],
+            check=True, capture_output=True,
+        )
+    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # KiB -> GiB
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", type=Path, default=Path(__file__).with_name("results.json"))
+    parser.add_argument("--quick", action="store_true", help="2 repeats, shorter runs, no memory run")
+    args = parser.parse_args()
+    repeats = 2 if args.quick else args.repeats
+
+    rows = []
+    for n, name, seconds in CASES:
+        scenario = load_scenario(name)
+        scenario = scenario.replace(duration=seconds / (4 if args.quick else 1))
+        setup = scenario.realize()
+        qfrc = scenario.replace(plant=type(scenario.plant)(**{**scenario.plant.__dict__, "wind": "qfrc_applied"})).realize()
+        model = make_plant(setup, "mujoco").model  # built once; every run compiles the same MJCF
+        bare, bare_wind, loop, record, loop_q, steps = [], [], [], [], [], 0
+        with tempfile.TemporaryDirectory() as tmp:
+            for r in range(repeats):
+                loop_s, record_s, steps = full_run(setup, Path(tmp) / f"r{r}")
+                bare.append(bare_steps(model, steps))
+                bare_wind.append(bare_steps(model, steps, wind_bodies=n))
+                loop_q.append(full_run(qfrc, Path(tmp) / f"q{r}")[0])
+                loop.append(loop_s)
+                record.append(record_s)
+        b, lo, rec = statistics.median(bare), statistics.median(loop), statistics.median(record)
+        bw, lq = statistics.median(bare_wind), statistics.median(loop_q)
+        rows.append(
+            {
+                "agents": n,
+                "scenario": name,
+                "simulated_s": scenario.duration,
+                "physics_steps": steps,
+                "bare_us_per_step": 1e6 * b / steps,
+                "full_us_per_step": 1e6 * (lo + rec) / steps,
+                "loop_us_per_step": 1e6 * lo / steps,
+                "ratio_full_bare": (lo + rec) / b,
+                "ratio_loop_bare": lo / b,
+                "bare_with_xfrc_us_per_step": 1e6 * bw / steps,
+                "ratio_loop_bare_with_xfrc": lo / bw,
+                "qfrc_full_us_per_step": 1e6 * (lq + rec) / steps,
+                "ratio_full_bare_qfrc": (lq + rec) / b,
+                "real_time_factor": scenario.duration / (lo + rec),
+                "recording_s": rec,
+                "recording_share_of_loop": rec / lo,
+                "target_ratio": TARGET_RATIO[n],
+            }
+        )
+        print(f"N={n:5d}: bare {rows[-1]['bare_us_per_step']:8.1f} us/step, full {rows[-1]['full_us_per_step']:8.1f} us/step", flush=True)
+
+    slope = float(np.log(rows[2]["full_us_per_step"] / rows[1]["full_us_per_step"]) / np.log(10.0))
+    memory = None if args.quick else peak_memory_of_a_60s_1000_robot_run()
+    summary = {
+        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}, mujoco {mujoco.__version__}",
+        "repeats": repeats,
+        "cases": rows,
+        "loglog_slope_100_to_1000": slope,
+        "peak_memory_gib_60s_1000_robots": memory,
+        "targets": {
+            "ratio": all(r["ratio_full_bare"] <= r["target_ratio"] for r in rows),
+            "slope<=1.1": slope <= 1.1,
+            "recording<=10%": all(r["recording_share_of_loop"] <= 0.10 for r in rows),
+            "memory<4GiB": None if memory is None else memory < 4.0,
+        },
+    }
+
+    print()
+    print(f"{'N':>5} {'bare us/step':>13} {'full us/step':>13} {'ratio':>6} {'target':>7} {'loop only':>10} {'RTF':>7} {'record s':>9} {'record/loop':>12}")
+    for r in rows:
+        print(
+            f"{r['agents']:>5} {r['bare_us_per_step']:>13.1f} {r['full_us_per_step']:>13.1f} {r['ratio_full_bare']:>6.2f} "
+            f"{'<= ' + format(r['target_ratio'], '.1f'):>7} {r['ratio_loop_bare']:>10.2f} {r['real_time_factor']:>7.1f} "
+            f"{r['recording_s']:>9.3f} {100 * r['recording_share_of_loop']:>11.1f}%"
+        )
+    print()
+    print("where the time goes (us per physics step):")
+    print(f"{'N':>5} {'bare':>8} {'bare+xfrc':>10} {'loop':>8} {'loop/(bare+xfrc)':>17} {'full, wind as qfrc':>19} {'ratio':>6}")
+    for r in rows:
+        print(
+            f"{r['agents']:>5} {r['bare_us_per_step']:>8.1f} {r['bare_with_xfrc_us_per_step']:>10.1f} {r['loop_us_per_step']:>8.1f} "
+            f"{r['ratio_loop_bare_with_xfrc']:>17.2f} {r['qfrc_full_us_per_step']:>19.1f} {r['ratio_full_bare_qfrc']:>6.2f}"
+        )
+    print(f"time per physics step, N = 100 -> 1000: log-log slope {slope:.3f} (target <= 1.1)")
+    if memory is not None:
+        print(f"peak memory of a 60 s run of 1000 robots (recording on): {memory:.2f} GiB (target < 4 GiB)")
+    print("targets: " + ", ".join(f"{k} {'met' if v else ('-' if v is None else 'MISSED')}" for k, v in summary["targets"].items()))
+    args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
