@@ -45,25 +45,11 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="simulate a scenario and write its outputs")
-    run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"path or bundled name (default {DEFAULT_SCENARIO})")
-    run.add_argument("--plant", choices=PLANT_KINDS, help="override the scenario's plant.kind")
-    run.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>/)")
-    run.add_argument("--seed", type=int, help="override the scenario's seed")
-    run.add_argument("--duration", type=float, help="override the duration [s] (the evaluation window keeps its fraction)")
+    _simulation_flags(run, default_out="runs/<scenario name>/")
     run.add_argument("--no-dobc", action="store_true", help="run law (7) without the disturbance observer")
-    run.add_argument("--force", action="store_true", help="overwrite an existing output directory")
-    run.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
-    _recording_flags(run)
 
     cmp_ = sub.add_parser("compare", help="run a scenario with DOBC on and off into one recording")
-    cmp_.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"path or bundled name (default {DEFAULT_SCENARIO})")
-    cmp_.add_argument("--plant", choices=PLANT_KINDS, help="override the scenario's plant.kind")
-    cmp_.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-compare/)")
-    cmp_.add_argument("--seed", type=int, help="override the scenario's seed")
-    cmp_.add_argument("--duration", type=float, help="override the duration [s]")
-    cmp_.add_argument("--force", action="store_true", help="overwrite an existing output directory")
-    cmp_.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
-    _recording_flags(cmp_)
+    _simulation_flags(cmp_, default_out="runs/<scenario name>-compare/")
 
     chk = sub.add_parser("check", help="run scenarios against their [regression] bounds")
     chk.add_argument("scenarios", nargs="*", help="paths or bundled names (default: every bundled scenario)")
@@ -78,6 +64,18 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ana.add_argument("--seed", type=int, help="override the scenario's seed (generated graphs)")
     return parser
+
+
+def _simulation_flags(parser: argparse.ArgumentParser, *, default_out: str) -> None:
+    """Flags shared by ``run`` and ``compare``."""
+    parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"path or bundled name (default {DEFAULT_SCENARIO})")
+    parser.add_argument("--plant", choices=PLANT_KINDS, help="override the scenario's plant.kind")
+    parser.add_argument("--out", type=Path, help=f"output directory (default {default_out})")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--duration", type=float, help="override the duration [s] (the evaluation window keeps its fraction)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing output directory")
+    parser.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
+    _recording_flags(parser)
 
 
 def _recording_flags(parser: argparse.ArgumentParser) -> None:
@@ -209,6 +207,7 @@ def _signals_deferred():
 
 
 def _prepare(args, *, dobc: bool = True):
+    """Load, override and realize the scenario of ``run``/``compare`` (no output yet)."""
     scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed, duration=args.duration, dobc=dobc)
     setup = scenario.realize(allow_unproven=args.allow_unproven)
     return scenario, setup, args.plant or scenario.plant.kind

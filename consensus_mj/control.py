@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from .exosystem import Exosystem, expm_and_integral
 from .reference import Reference
@@ -131,6 +132,29 @@ def observer_update(
     return xi_hat @ transition.T - mean_disturbance[..., None] * input_gain
 
 
+def discrete_observer(exosystem: Exosystem, K: np.ndarray, h: float, *, enabled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(expm(F h), G_F K)`` of :func:`observer_update`, ``F = W + K C``; zeros when disabled.
+
+    Returns
+    -------
+    transition : ndarray, shape (m, m)
+    input_gain : ndarray, shape (m,)
+    """
+    m = exosystem.order
+    if not enabled:
+        return np.zeros((m, m)), np.zeros(m)
+    K = np.asarray(K, dtype=float).reshape(-1)
+    transition, integral = expm_and_integral(exosystem.W + np.outer(K, exosystem.C), h)
+    return transition, integral @ K
+
+
+def reference_samples(reference: Reference, h: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x0(t_k)`` and ``v0(t_k) - v0(t_{k-1})`` (0 at k = 0) for ``k = 0..n_steps``; shapes (K + 1, A)."""
+    t = np.arange(n_steps + 1) * h
+    v0 = reference.velocity_at(t)
+    return reference.position(t), np.vstack([np.zeros((1, v0.shape[1])), np.diff(v0, axis=0)])
+
+
 @dataclass(frozen=True)
 class ControllerOutput:
     """What the controller computed at one sample; arrays (n, A)."""
@@ -182,9 +206,7 @@ class DOBCController:
         self.gamma = float(gamma)
         self.h = float(control_period)
         self.observer = bool(observer)
-        F = exosystem.W + np.outer(self.K, exosystem.C)
-        self._transition, integral = expm_and_integral(F, self.h)
-        self._input_gain = integral @ self.K
+        self._transition, self._input_gain = discrete_observer(exosystem, self.K, self.h)
         self._state: tuple | None = None
 
     def reset(self, n_agents: int, n_axes: int) -> None:
@@ -246,10 +268,6 @@ class SampledDOBC:
 
     DENSE_MAX_AGENTS = 16
 
-    def select(self, z: np.ndarray, name: str) -> np.ndarray:
-        """``name`` ("x", "v", "u", "d_hat") of an output block ``(..., 4n + nm, A)`` -> ``(..., n, A)``."""
-        return z[..., self.rows[name], :]
-
     def __init__(
         self,
         *,
@@ -261,20 +279,13 @@ class SampledDOBC:
         control_period: float,
         observer: bool,
     ) -> None:
-        import scipy.sparse as sp
-
         self.graphs = tuple(graphs)
         self.reference = reference
         self.h = h = float(control_period)
         n = self.graphs[0].n_agents
         m = exosystem.order
-        K = np.array(K, dtype=float).reshape(-1)
         C = exosystem.C
-        F = exosystem.W + np.outer(K, C)
-        transition, integral = expm_and_integral(F, h)
-        g = integral @ K
-        if not observer:
-            transition, g = np.zeros((m, m)), np.zeros(m)
+        transition, g = discrete_observer(exosystem, K, h, enabled=observer)
         self.n, self.m = n, m
         I = sp.identity(n, format="csr")
         Z_nn = sp.csr_matrix((n, n))
@@ -313,9 +324,7 @@ class SampledDOBC:
         self._current = 0
         # x_{-1} = x_0 and u_{-1} = 0 with zero estimates make step 0 law (26) at zero state.
         self._buffers[0][n + nm : 2 * n + nm] = x0
-        t = np.arange(n_steps + 1) * self.h
-        x_ref = self.reference.position(t)
-        dv0 = np.vstack([np.zeros((1, n_axes)), np.diff(self.reference.velocity_at(t), axis=0)])
+        x_ref, dv0 = reference_samples(self.reference, self.h, n_steps)
         self._inputs = np.ascontiguousarray(np.stack([x_ref, dv0], axis=1))  # (K + 1, 2, A)
         self._x_ref = x_ref
         self._x_rows = slice(3 * n + nm, 4 * n + nm)
@@ -333,6 +342,10 @@ class SampledDOBC:
     def u(self) -> np.ndarray:
         """Command ``u_k`` (n, A) of the last update (a view)."""
         return self._u_views[self._current]
+
+    def select(self, z: np.ndarray, name: str) -> np.ndarray:
+        """``name`` ("x", "v", "u", "d_hat") of an output block ``(..., 4n + nm, A)`` -> ``(..., n, A)``."""
+        return z[..., self.rows[name], :]
 
     @property
     def output_shape(self) -> tuple[int, int]:
@@ -399,13 +412,8 @@ class StructuredDOBC:
         self.h = h = float(control_period)
         n = self.graphs[0].n_agents
         m = exosystem.order
-        K = np.array(K, dtype=float).reshape(-1)
         C = exosystem.C
-        F = exosystem.W + np.outer(K, C)
-        transition, integral = expm_and_integral(F, h)
-        g = integral @ K
-        if not observer:
-            transition, g = np.zeros((m, m)), np.zeros(m)
+        transition, g = discrete_observer(exosystem, K, h, enabled=observer)
         gh = float(gamma) * h
         self.n, self.m = n, m
         q = m + 3  # local state: v, xihat, x_prev, u_prev
@@ -435,9 +443,7 @@ class StructuredDOBC:
         self._x_in = self._in[:, q].reshape(n, n_axes)
         self._dv0_in = self._in[:, q + 1].reshape(n, n_axes)
         self._u_out = self._out[:, self.columns["u"]].reshape(n, n_axes)
-        t = np.arange(n_steps + 1) * self.h
-        self._x_ref = self.reference.position(t)
-        self._dv0 = np.vstack([np.zeros((1, n_axes)), np.diff(self.reference.velocity_at(t), axis=0)])
+        self._x_ref, self._dv0 = reference_samples(self.reference, self.h, n_steps)
 
     @property
     def output_shape(self) -> tuple[int, int]:

@@ -228,25 +228,22 @@ def _world(log: _Logger, setup, result) -> None:
 
         log.per_frame("world/trails", trail_frames, trails, items=n * (length + 1))
 
-    # Wind: the force kv d (N) drawn as an arrow of 1 m per 1 m/s of d.
-    wind = _xyz(result.d, axes, 0.0)
-    log.rec.log(log.path("world/wind"), rr.Arrows3D.from_fields(colors=[[120, 200, 255, 230]] * n, radii=np.full(n, 0.012)), static=True)
-    log.per_frame(
-        "world/wind",
-        frames,
-        lambda rows: rr.Arrows3D.columns(vectors=wind[rows].reshape(-1, 3), origins=(points[rows] + [0, 0, 0.07]).reshape(-1, 3)).partition(lengths=[n] * len(rows)),
-        items=2 * n,
-    )
-
-    if result.heading is not None:
-        direction = np.stack([np.cos(result.heading), np.sin(result.heading), np.zeros_like(result.heading)], axis=-1) * 0.3
-        log.rec.log(log.path("world/heading"), rr.Arrows3D.from_fields(colors=[[255, 255, 255, 255]] * n, radii=np.full(n, 0.02)), static=True)
+    def arrows(name: str, vectors: np.ndarray, *, lift: float, color: list[int], radius: float) -> None:
+        """One arrow per robot from just above its centre; vectors (T, n, 3)."""
+        origins = points + [0.0, 0.0, lift]
+        log.rec.log(log.path(name), rr.Arrows3D.from_fields(colors=[color] * n, radii=np.full(n, radius)), static=True)
         log.per_frame(
-            "world/heading",
+            name,
             frames,
-            lambda rows: rr.Arrows3D.columns(vectors=direction[rows].reshape(-1, 3), origins=(points[rows] + [0, 0, 0.06]).reshape(-1, 3)).partition(lengths=[n] * len(rows)),
+            lambda rows: rr.Arrows3D.columns(vectors=vectors[rows].reshape(-1, 3), origins=origins[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)),
             items=2 * n,
         )
+
+    # Wind: the force kv d (N) drawn as an arrow of 1 m per 1 m/s of d.
+    arrows("world/wind", _xyz(result.d, axes, 0.0), lift=0.07, color=[120, 200, 255, 230], radius=0.012)
+    if result.heading is not None:
+        heading = np.stack([np.cos(result.heading), np.sin(result.heading), np.zeros_like(result.heading)], axis=-1) * 0.3
+        arrows("world/heading", heading, lift=0.06, color=[255, 255, 255, 255], radius=0.02)
 
 
 def _plots(log: _Logger, setup, result) -> None:
