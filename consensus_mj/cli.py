@@ -241,7 +241,8 @@ def _record(args, out: Path, runs: list) -> list[str]:
     from .recording import write_recording  # the only module that imports rerun
 
     path = None if args.no_record else out / "recording.rrd"
-    write_recording(path, runs, connect=args.connect)
+    for warning in write_recording(path, runs, connect=args.connect):
+        print(f"consensus-mj: warning: {warning}", file=sys.stderr)
     return [] if path is None else ["recording.rrd"]
 
 

@@ -167,6 +167,10 @@ class ControllerOutput:
 class DOBCController:
     """Distributed DOBC of Theorems 8/9 run as a sampled-data controller.
 
+    The readable reference, one equation per line; the loop runs the same
+    math as one linear map per mode (:func:`make_controller`), and the tests
+    hold the two equal to 1e-12.
+
     It sees only the agents' sampled positions, its own commands, the
     reference position (pinned agents) and ``u0`` (all agents), never the
     true disturbance.

@@ -4,38 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MetricsAccumulator", "tracking_metrics", "settling_time", "rms"]
-
-
-def rms(values: np.ndarray) -> float | None:
-    """Root mean square over all entries; None for an empty array."""
-    values = np.asarray(values, dtype=float)
-    if values.size == 0:
-        return None
-    return float(np.sqrt(np.mean(values**2)))
-
-
-def settling_time(t: np.ndarray, error: np.ndarray, tolerance: float) -> float | None:
-    """First time after which every ``|error|`` stays below ``tolerance``.
-
-    Parameters
-    ----------
-    t : ndarray, shape (T,)
-    error : ndarray, shape (T, ...)
-    tolerance : float
-
-    Returns
-    -------
-    float or None
-        None if the error is outside the tolerance at the last sample.
-    """
-    if len(t) == 0:
-        return None
-    outside = np.any(np.abs(error.reshape(len(t), -1)) >= tolerance, axis=1)
-    if not outside.any():
-        return float(t[0])
-    last = int(np.flatnonzero(outside)[-1])
-    return None if last + 1 >= len(t) else float(t[last + 1])
+__all__ = ["MetricsAccumulator", "tracking_metrics"]
 
 
 class MetricsAccumulator:

@@ -24,6 +24,9 @@ Entity layout under a run's root (``""`` for one run, ``dobc/`` and
 from __future__ import annotations
 
 import os
+import socket
+import urllib.parse
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -387,6 +390,24 @@ def build_blueprint(runs: list[tuple[str, str]], axes: tuple[str, ...]) -> rrb.B
     return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=False)
 
 
+def viewer_reachable(url: str, *, timeout: float = 1.0) -> bool:
+    """Whether something listens at the host and port of a viewer URL."""
+    parsed = urllib.parse.urlsplit(url.replace("rerun+", "", 1))
+    try:
+        with socket.create_connection((parsed.hostname or "127.0.0.1", parsed.port or 9876), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _stream(rec: rr.RecordingStream, runs: list) -> None:
+    rec.send_recording_name(" vs ".join(name for _, name, *_ in runs))
+    for root, name, setup, result, report, metrics in runs:
+        log_run(rec, root, setup, result, report=report, metrics=metrics, title=f"{setup.scenario.name}: {name}")
+    rec.flush()
+    rec.disconnect()  # a file gets its footer here
+
+
 def write_recording(
     path: Path | None,
     runs: list[tuple[str, str, object, object, dict, dict]],
@@ -394,8 +415,11 @@ def write_recording(
     application_id: str = "consensus_mj",
     recording_id: str | None = None,
     connect: str | None = None,
-) -> None:
+) -> list[str]:
     """Write runs to an ``.rrd`` file (atomically) and/or stream them to a viewer.
+
+    The file and the viewer get separate streams, so a viewer that is slow or
+    gone never costs the file.
 
     Parameters
     ----------
@@ -405,29 +429,32 @@ def write_recording(
     runs : list of (root, name, setup, result, report, metrics)
     connect : str or None
         gRPC URL of a running viewer (``rerun+http://127.0.0.1:9876/proxy``).
+
+    Returns
+    -------
+    list of str
+        Warnings (an unreachable viewer).
     """
-    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    recording_id = recording_id or str(uuid.uuid4())
     axes = runs[0][2].scenario.axes
     blueprint = build_blueprint([(root, name) for root, name, *_ in runs], axes)
-    sinks = []
-    tmp = None
+    warnings = []
     if path is not None:
         path = Path(path)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        sinks.append(rr.FileSink(str(tmp)))
-    if connect is not None:
-        sinks.append(rr.GrpcSink(connect))
-    if not sinks:
-        return
-    try:
-        rec.set_sinks(*sinks, default_blueprint=blueprint)
-        rec.send_recording_name(" vs ".join(name for _, name, *_ in runs))
-        for root, name, setup, result, report, metrics in runs:
-            log_run(rec, root, setup, result, report=report, metrics=metrics, title=f"{setup.scenario.name}: {name}")
-        rec.flush()
-        rec.disconnect()  # writes the footer
-        if tmp is not None:
+        try:
+            rec = rr.RecordingStream(application_id, recording_id=recording_id)
+            rec.set_sinks(rr.FileSink(str(tmp)), default_blueprint=blueprint)
+            _stream(rec, runs)
             os.replace(tmp, path)
-    finally:
-        if tmp is not None and tmp.exists():
-            tmp.unlink()
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    if connect is not None:
+        if viewer_reachable(connect):
+            rec = rr.RecordingStream(application_id, recording_id=recording_id)
+            rec.set_sinks(rr.GrpcSink(connect), default_blueprint=blueprint)
+            _stream(rec, runs)
+        else:
+            warnings.append(f"no rerun viewer at {connect} (start one with `rerun`); nothing streamed")
+    return warnings

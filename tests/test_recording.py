@@ -180,3 +180,45 @@ def test_plot_of_a_missing_run_is_one_line(tmp_path, capsys):
     assert main(["plot", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "metrics.json: cannot read run metrics" in err
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the receiving server's --save file
+def test_connect_streams_to_a_running_viewer(tmp_path):
+    port = _free_port()
+    received = tmp_path / "received.rrd"
+    server = subprocess.Popen([str(RERUN), "--port", str(port), "--save", str(received)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, env={**os.environ, "RERUN_ANALYTICS": "0"})
+    try:
+        from consensus_mj.recording import viewer_reachable
+
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        deadline = time.time() + 30
+        while not viewer_reachable(url, timeout=0.2):
+            assert time.time() < deadline and server.poll() is None, "rerun server did not start"
+            time.sleep(0.2)
+        out = tmp_path / "run"
+        assert main(["run", "paper-case2-dobc", "--duration", "2", "--no-record", "--connect", url, "--out", str(out)]) == 0
+        assert not (out / "recording.rrd").exists()
+        time.sleep(1.0)
+    finally:
+        server.send_signal(signal.SIGINT)
+        server.wait(timeout=30)
+    # The server's --save file has no footer: read it eagerly.
+    found = {chunk.entity_path for chunk in RrdReader(received).stream().collect().stream()}
+    assert {"/world/agents", "/plots/error/x", "/comm/graph"} <= found
+
+
+def test_connect_without_a_viewer_warns_and_still_writes_the_file(tmp_path, capsys):
+    out = tmp_path / "run"
+    url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    assert main(["run", "paper-case2-dobc", "--duration", "2", "--connect", url, "--out", str(out)]) == 0
+    assert f"no rerun viewer at {url}" in capsys.readouterr().err
+    assert verify(out / "recording.rrd").returncode == 0
