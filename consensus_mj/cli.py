@@ -213,6 +213,11 @@ def _prepare(args, *, dobc: bool = True):
     return scenario, setup, args.plant or scenario.plant.kind
 
 
+def _unproven_note(report: dict) -> tuple[str, ...]:
+    """An event for runs whose gains the checks would refuse (--allow-unproven)."""
+    return () if report["proven"] else (f"refused without --allow-unproven: {report['verdict']}",)
+
+
 def _announce(scenario, kind: str, out: Path) -> None:
     print(
         f"{scenario.name}: simulating {scenario.duration:g} s of {scenario.n_agents} agents on the {kind} plant -> {out}/",
@@ -260,7 +265,7 @@ def _run(args) -> int:
 
     _announce(scenario, kind, out)
     with _signals_interrupt():
-        result = run_loop(setup, plant, dobc=scenario.observer)
+        result = run_loop(setup, plant, dobc=scenario.observer, notes=_unproven_note(report))
     with _signals_deferred() as pending:
         metrics = run_metrics(setup, result)
         write_npz(out / "trajectory.npz", result.arrays())
@@ -283,7 +288,7 @@ def _compare(args) -> int:
     with _signals_interrupt():
         for label, dobc in (("dobc", True), ("open", False)):
             # Same setup: identical initial conditions, graphs and disturbances.
-            results[label] = run_loop(setup, make_plant(setup, kind), dobc=dobc)
+            results[label] = run_loop(setup, make_plant(setup, kind), dobc=dobc, notes=_unproven_note(report))
             if results[label].status == "interrupted":
                 break
     with _signals_deferred() as pending:

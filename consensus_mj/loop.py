@@ -84,7 +84,7 @@ class RunResult:
 BLOCK_SAMPLES = 512  # samples buffered at full rate before metrics and decimation
 
 
-def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
+def run_loop(setup: Setup, plant, *, dobc: bool, notes: tuple[str, ...] = ()) -> RunResult:
     """Run ``setup`` on ``plant`` with the DOBC (or law (7) alone).
 
     Every control sample goes through the metrics; the arrays keep every
@@ -100,6 +100,8 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
         Implements the plant interface of this module.
     dobc : bool
         Use the disturbance observer (law (26)); False gives law (7).
+    notes : tuple of str
+        Extra events at t = 0 (e.g. that unproven gains were allowed).
 
     Returns
     -------
@@ -144,7 +146,8 @@ def run_loop(setup: Setup, plant, *, dobc: bool) -> RunResult:
     limit = s.divergence_limit
     mode_list = [int(m) for m in modes]
 
-    events: list[tuple[float, str]] = [(0.0, f"start in topology mode {setup.graphs[modes[0]].name!r}")]
+    events: list[tuple[float, str]] = [(0.0, note) for note in notes]
+    events.append((0.0, f"start in topology mode {setup.graphs[modes[0]].name!r}"))
     status, interrupted_by = "ok", None
     stored = 0  # rows of rec filled
     block = 0  # sample index of buffer row 0

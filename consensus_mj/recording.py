@@ -167,7 +167,7 @@ def _events(log: _Logger, result) -> None:
     for _, text in result.events:
         if text.startswith(("diverged", "error")):
             levels.append(rr.TextLogLevel.ERROR)
-        elif text.startswith(("interrupted", "MuJoCo")):
+        elif text.startswith(("interrupted", "MuJoCo", "refused")):
             levels.append(rr.TextLogLevel.WARN)
         else:
             levels.append(rr.TextLogLevel.INFO)

@@ -202,6 +202,7 @@ def test_divergence_stops_with_exit_3_and_keeps_data(tmp_path):
     assert main(["run", str(path), "--allow-unproven", "--out", str(out)]) == 3
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "diverged"
+    assert metrics["events"][0]["text"].startswith("refused without --allow-unproven: UNPROVEN: gamma = 60")
     with np.load(out / "trajectory.npz") as data:
         assert 1 < data["t"].shape[0] < 6001
         assert np.all(np.isfinite(data["x"]))
