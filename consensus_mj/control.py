@@ -252,7 +252,38 @@ class DOBCController:
         return ControllerOutput(u=u, v=self.v, d_hat=d_hat)
 
 
-class SampledDOBC:
+class _LinearDOBC:
+    """Shared set-up of the compiled controllers: the discretized observer
+    (:func:`discrete_observer`) and ``gamma h``; subclasses build their maps."""
+
+    def __init__(
+        self,
+        *,
+        graphs: tuple[Graph, ...],
+        reference: Reference,
+        exosystem: Exosystem,
+        K: np.ndarray,
+        gamma: float,
+        control_period: float,
+        observer: bool,
+    ) -> None:
+        self.graphs = tuple(graphs)
+        self.reference = reference
+        self.h = float(control_period)
+        self.n, self.m = self.graphs[0].n_agents, exosystem.order
+        transition, g = discrete_observer(exosystem, K, self.h, enabled=observer)
+        self._build(exosystem.C, transition, g, float(gamma) * self.h)
+
+    def _build(self, C: np.ndarray, transition: np.ndarray, g: np.ndarray, gh: float) -> None:
+        raise NotImplementedError
+
+    @property
+    def x_ref(self) -> np.ndarray:
+        """``x0`` at every sample of the run, shape (K + 1, A)."""
+        return self._x_ref
+
+
+class SampledDOBC(_LinearDOBC):
     """The same sampled-data DOBC as :class:`DOBCController`, as one linear map per mode.
 
     Per topology mode, law (26), the ``v`` update and observer (21) are
@@ -272,25 +303,8 @@ class SampledDOBC:
 
     DENSE_MAX_AGENTS = 16
 
-    def __init__(
-        self,
-        *,
-        graphs: tuple[Graph, ...],
-        reference: Reference,
-        exosystem: Exosystem,
-        K: np.ndarray,
-        gamma: float,
-        control_period: float,
-        observer: bool,
-    ) -> None:
-        self.graphs = tuple(graphs)
-        self.reference = reference
-        self.h = h = float(control_period)
-        n = self.graphs[0].n_agents
-        m = exosystem.order
-        C = exosystem.C
-        transition, g = discrete_observer(exosystem, K, h, enabled=observer)
-        self.n, self.m = n, m
+    def _build(self, C: np.ndarray, transition: np.ndarray, g: np.ndarray, gh: float) -> None:
+        n, m, h = self.n, self.m, self.h
         I = sp.identity(n, format="csr")
         Z_nn = sp.csr_matrix((n, n))
         Cm = sp.kron(I, C.reshape(1, m), format="csr")  # (n, n m): dhat = Cm xihat
@@ -298,7 +312,6 @@ class SampledDOBC:
         Gk = sp.kron(I, g.reshape(m, 1), format="csr")  # (n m, n)
         ones = sp.csr_matrix(np.ones((n, 1)))
         zero_col = sp.csr_matrix((n, 1))
-        gh = float(gamma) * h
         # Columns: v, xihat, x_prev, u_prev, x_k, x_ref, dv0.
         V = sp.hstack([(1 - gh) * I, gh * Cm, Z_nn, gh * I, Z_nn, zero_col, ones])
         Xi = sp.hstack([sp.csr_matrix((n * m, n)), Phi, Gk / h, Gk, -Gk / h, sp.csr_matrix((n * m, 1)), sp.csr_matrix((n * m, 1))])
@@ -356,11 +369,6 @@ class SampledDOBC:
         """Shape of the output block ``Z``: ``(4 n + n m, A)``."""
         return (self._out_rows, self._buffers[0].shape[1])
 
-    @property
-    def x_ref(self) -> np.ndarray:
-        """``x0`` at every sample of the run, shape (K + 1, A)."""
-        return self._x_ref
-
     def update(self, k: int, x: np.ndarray, mode: int) -> np.ndarray:
         """Sample ``k`` with positions ``x`` (n, A).
 
@@ -383,7 +391,7 @@ class SampledDOBC:
         return Z
 
 
-class StructuredDOBC:
+class StructuredDOBC(_LinearDOBC):
     """The same sampled-data DOBC for large teams, per agent and axis.
 
     Every (agent, axis) pair carries the local state
@@ -400,26 +408,8 @@ class StructuredDOBC:
 
     DENSE_LAPLACIAN_MAX = 256
 
-    def __init__(
-        self,
-        *,
-        graphs: tuple[Graph, ...],
-        reference: Reference,
-        exosystem: Exosystem,
-        K: np.ndarray,
-        gamma: float,
-        control_period: float,
-        observer: bool,
-    ) -> None:
-        self.graphs = tuple(graphs)
-        self.reference = reference
-        self.h = h = float(control_period)
-        n = self.graphs[0].n_agents
-        m = exosystem.order
-        C = exosystem.C
-        transition, g = discrete_observer(exosystem, K, h, enabled=observer)
-        gh = float(gamma) * h
-        self.n, self.m = n, m
+    def _build(self, C: np.ndarray, transition: np.ndarray, g: np.ndarray, gh: float) -> None:
+        n, m, h = self.n, self.m, self.h
         q = m + 3  # local state: v, xihat, x_prev, u_prev
         # Input columns: v | xihat (m) | x_prev | u_prev | x_k | dv0.
         M_v = np.concatenate([[1 - gh], gh * C, [0.0, gh, 0.0, 1.0]])
@@ -457,11 +447,6 @@ class StructuredDOBC:
     def u(self) -> np.ndarray:
         """Command ``u_k`` (n, A) of the last update (a view)."""
         return self._u_out
-
-    @property
-    def x_ref(self) -> np.ndarray:
-        """``x0`` at every sample of the run, shape (K + 1, A)."""
-        return self._x_ref
 
     def select(self, z: np.ndarray, name: str) -> np.ndarray:
         """``name`` ("x", "v", "u", "d_hat") of output blocks ``(..., n A, m + 4)`` -> ``(..., n, A)``."""
