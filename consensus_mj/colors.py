@@ -1,4 +1,4 @@
-"""One colour per agent, shared by the MJCF team and the recordings."""
+"""One colour per agent and other display conventions, shared by the MJCF team, recordings and figures."""
 
 from __future__ import annotations
 
@@ -6,7 +6,10 @@ import colorsys
 
 import numpy as np
 
-__all__ = ["agent_colors", "LEADER_COLOR"]
+__all__ = ["agent_colors", "LEADER_COLOR", "PLOTTED_AGENTS"]
+
+# Recordings and figures draw per-agent lines for the first agents only.
+PLOTTED_AGENTS = 10
 
 # Tableau 10: distinct for small teams, and what users know from matplotlib.
 _TAB10 = np.array(

@@ -10,12 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .colors import LEADER_COLOR, agent_colors
+from .colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
 from .outputs import OutputError
 
 __all__ = ["plot_run_dir"]
 
-PLOTTED_AGENTS = 10
 
 
 def _load(run_dir: Path) -> list[tuple[str, dict, dict]]:

@@ -9,7 +9,7 @@ Plant interface::
     reset(positions (n, A), xi0 (n, A, m)); positions() -> (n, A);
     disturbance() -> (n, A); advance(u (n, A)); warning() -> str | None
     (called every 50 ms of simulated time);
-    physics_steps_per_control: int; physics_steps: int; kind: str
+    physics_steps: int; kind: str
     optional: headings() -> (n,) yaw [rad] or None
     Returned arrays may be views, valid until the next advance: the loop copies them.
 """

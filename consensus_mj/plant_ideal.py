@@ -37,7 +37,6 @@ class IdealPlant:
         self._transition, self._integral = expm_and_integral(exosystem.W, self.h)
         # d integrated over one interval is xi_k @ (Gamma^T C).
         self._disturbance_integral = self._integral.T @ exosystem.C
-        self.physics_steps_per_control = 1
         self.physics_steps = 0
 
     def reset(self, positions: np.ndarray, xi0: np.ndarray) -> None:

@@ -283,9 +283,7 @@ class MujocoPlant:
             raise ScenarioError(f"{s.source}: plant.robot: {' '.join(str(error).split())}") from None
         self.data = mujoco.MjData(self.model)
         self.kv = config.kv
-        self.reference = setup.reference
         self.substeps = substeps
-        self.physics_steps_per_control = substeps
         self.h = s.control_period
         self.dt = config.timestep
         self.exosystem = s.exosystem
@@ -322,9 +320,9 @@ class MujocoPlant:
         for _ in range(substeps):
             rows.append(power.T @ gamma_dt.T @ self.exosystem.C / self.dt)
             power = phi_dt @ power
-        self._wind_rows = np.array(rows)  # (S, m)
-        self._wind_gain = self.kv * self._wind_rows.T  # (m, S): forces = xi @ gain
-        self._hold_transition = power  # expm(W h)
+        # Constant, contiguous factors of the hot path: forces = gain_T @ xi^T.
+        self._wind_gain_T = np.ascontiguousarray(self.kv * np.array(rows))  # (S, m)
+        self._hold_T = np.ascontiguousarray(power.T)  # expm(W h)^T
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
 
@@ -339,23 +337,16 @@ class MujocoPlant:
         n, A, S = self.n_agents, self.n_axes, self.substeps
         self._xi = np.array(xi0, dtype=float).reshape(-1, self.exosystem.order)
         self._xi_next = np.empty_like(self._xi)
-        self._hold_T = np.ascontiguousarray(self._hold_transition.T)
-        self._wind_gain_T = np.ascontiguousarray(self._wind_gain.T)  # (S, m)
         self._forces = np.empty((S, n * A))
         self._force_views = [self._forces[j].reshape(n, A) for j in range(S)]
         self._d = np.empty(n * A)
         self._d_view = self._d.reshape(n, A)
-        self.time = 0.0
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
 
     def positions(self) -> np.ndarray:
         """Robot positions, shape (n, A): a view of ``qpos``, valid until the next step."""
         return self._qpos.get()
-
-    def velocities(self) -> np.ndarray:
-        """Robot velocities from ``qvel``, shape (n, A)."""
-        return self.data.qvel[self.qvel_index]
 
     def headings(self) -> np.ndarray | None:
         """Yaw of each planar robot [rad], shape (n,); None for point masses."""
@@ -382,7 +373,7 @@ class MujocoPlant:
         self._ctrl.set(u)
         if self.planar:
             self._steer()
-        np.matmul(self._wind_gain_T, self._xi.T, out=self._forces)
+        self.wind_forces()  # fills the views in self._force_views
         view = self._wind_out.view
         if view is not None:
             for force in self._force_views:
@@ -394,7 +385,6 @@ class MujocoPlant:
                 step(model, data)
         np.matmul(self._xi, self._hold_T, out=self._xi_next)
         self._xi, self._xi_next = self._xi_next, self._xi
-        self.time += self.h
         self.physics_steps += self.substeps
 
     def _steer(self) -> None:

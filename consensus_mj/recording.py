@@ -33,12 +33,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .colors import LEADER_COLOR, agent_colors
+from .colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
 
-__all__ = ["write_recording", "PLOTTED_AGENTS", "WORLD_RATE_HZ", "CHUNK_ROWS"]
+__all__ = ["write_recording", "WORLD_RATE_HZ", "CHUNK_ROWS"]
 
-# Per-agent time series for the first agents only; team aggregates cover all.
-PLOTTED_AGENTS = 10
 # 3D views are sampled at this rate (smooth playback, small files).
 WORLD_RATE_HZ = 50.0
 # Trails: the last TRAIL_SECONDS of each path, redrawn at TRAIL_RATE_HZ, with
