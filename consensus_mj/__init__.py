@@ -6,8 +6,8 @@ corrections listed in its NOTES.md.
 """
 
 from .api import load_scenario, simulate
-from .loop import RunResult
-from .scenario import Scenario, ScenarioError
+from .sim.loop import RunResult
+from .spec.scenario import Scenario, ScenarioError
 
 __all__ = ["load_scenario", "simulate", "RunResult", "Scenario", "ScenarioError"]
 __version__ = "0.1.0"

@@ -5,9 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .loop import RunResult, run_loop
-from .plant_ideal import IdealPlant
-from .scenario import PLANT_KINDS, Scenario, ScenarioError, Setup, load_scenario
+from .plants.ideal import IdealPlant
+from .sim.loop import RunResult, run_loop
+from .sim.proof import gate, prove
+from .spec.scenario import PLANT_KINDS, Scenario, ScenarioError, load_scenario
+from .spec.setup import Setup
 
 __all__ = ["load_scenario", "simulate", "make_plant", "apply_overrides"]
 
@@ -18,7 +20,7 @@ def make_plant(setup: Setup, kind: str, *, run_dir: Path | None = None):
     if kind == "ideal":
         return IdealPlant(s.exosystem, s.control_period)
     if kind == "mujoco":
-        from .plant_mujoco import MujocoPlant  # the only module that imports mujoco
+        from .plants.mujoco import MujocoPlant  # the only module that imports mujoco
 
         return MujocoPlant(setup)
     raise ValueError(f"plant must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
@@ -74,6 +76,7 @@ def simulate(
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     scenario = apply_overrides(scenario, **overrides)
-    setup = scenario.realize(allow_unproven=allow_unproven)
+    setup = scenario.realize()
+    gate(prove(setup), allow_unproven=allow_unproven)
     kind = plant or scenario.plant.kind
     return run_loop(setup, make_plant(setup, kind), dobc=scenario.observer)

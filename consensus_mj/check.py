@@ -17,9 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .api import make_plant
-from .loop import run_loop
-from .outputs import write_text
-from .scenario import Scenario
+from .io.outputs import write_text
+from .sim.loop import run_loop
+from .sim.proof import gate, prove
+from .spec.scenario import Scenario
 
 __all__ = ["BOUNDS", "CheckRow", "check_scenario", "format_rows", "junit_xml"]
 
@@ -62,6 +63,7 @@ def check_scenario(scenario: Scenario) -> list[CheckRow]:
     scenario without bounds gives one passing row with key ``(no bounds)``.
     """
     setup = scenario.realize()
+    gate(prove(setup), allow_unproven=False)
     on = run_loop(setup, make_plant(setup, scenario.plant.kind), dobc=scenario.observer)
     seconds = on.wall_time_s
     off = None

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import analysis
 from .api import apply_overrides, make_plant
-from .loop import Interrupted, RunResult, run_loop
-from .outputs import OutputError, prepare_run_dir, write_json, write_npz, write_text
-from .scenario import PLANT_KINDS, ScenarioError, load_scenario
+from .io.outputs import OutputError, prepare_run_dir, write_json, write_npz, write_text
+from .sim.loop import Interrupted, RunResult, run_loop
+from .sim.proof import gate, prove
+from .spec.scenario import PLANT_KINDS, ScenarioError, load_scenario
 
 __all__ = ["main"]
 
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "analyze":
             return _analyze(args)
         if args.command == "plot":
-            from .figures import plot_run_dir  # matplotlib is an optional extra
+            from .io.figures import plot_run_dir  # matplotlib is an optional extra
 
             return plot_run_dir(args.run_dir, args.out)
         if args.command == "compare":
@@ -133,8 +133,8 @@ def _json_safe(value):
 
 def _analyze(args) -> int:
     scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed)
-    setup = scenario.realize(allow_unproven=True)
-    report = analysis.analyze_setup(setup)
+    setup = scenario.realize()
+    report = prove(setup).report
     if args.json:
         print(json.dumps(_json_safe(report), indent=2))
         return 0
@@ -209,7 +209,8 @@ def _signals_deferred():
 def _prepare(args, *, dobc: bool = True):
     """Load, override and realize the scenario of ``run``/``compare`` (no output yet)."""
     scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed, duration=args.duration, dobc=dobc)
-    setup = scenario.realize(allow_unproven=args.allow_unproven)
+    setup = scenario.realize()
+    gate(prove(setup), allow_unproven=args.allow_unproven)
     return scenario, setup, args.plant or scenario.plant.kind
 
 
@@ -243,7 +244,7 @@ def _exit_status(results: list[RunResult], pending: list[str]) -> int:
 def _record(args, out: Path, runs: list) -> list[str]:
     if args.no_record and args.connect is None:
         return []
-    from .recording import write_recording  # the only module that imports rerun
+    from .io.recording import write_recording  # the only module that imports rerun
 
     path = None if args.no_record else out / "recording.rrd"
     for warning in write_recording(path, runs, connect=args.connect):
@@ -254,7 +255,7 @@ def _record(args, out: Path, runs: list) -> list[str]:
 def _run(args) -> int:
     scenario, setup, kind = _prepare(args, dobc=not args.no_dobc)
     plant = make_plant(setup, kind)
-    report = analysis.analyze_setup(setup)
+    report = prove(setup).report
     out = prepare_run_dir(args.out or Path("runs") / scenario.name, force=args.force)
     written = []
     model_xml = getattr(plant, "model_xml", None)
@@ -281,7 +282,7 @@ def _compare(args) -> int:
     scenario, setup, kind = _prepare(args)
     if not scenario.observer:
         raise ScenarioError(f"{scenario.source}: observer.enabled: compare needs the observer on (it runs with and without it)")
-    report = analysis.analyze_setup(setup)
+    report = prove(setup).report
     out = prepare_run_dir(args.out or Path("runs") / f"{scenario.name}-compare", force=args.force)
     results = {}
     _announce(scenario, kind, out)
@@ -317,7 +318,7 @@ def _compare(args) -> int:
 
 def _check(args) -> int:
     from .check import Progress, check_scenario, format_rows, write_junit
-    from .paths import scenarios_dir
+    from .resources import scenarios_dir
 
     names = args.scenarios or sorted(p.stem for p in scenarios_dir().glob("*.toml"))
     scenarios = [load_scenario(name) for name in names]  # every file is validated before any run

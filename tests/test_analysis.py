@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from consensus_mj import analysis
+from consensus_mj.model import analysis
 from conftest import complex_hurwitz
 
 W = np.array([[0.0, 2.0], [-2.0, 0.0]])

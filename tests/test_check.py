@@ -7,7 +7,7 @@ import pytest
 from consensus_mj.check import check_scenario
 from consensus_mj.cli import main
 from consensus_mj import load_scenario
-from consensus_mj.paths import scenarios_dir
+from consensus_mj.resources import scenarios_dir
 
 BUNDLED = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
 

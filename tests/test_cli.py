@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from consensus_mj.cli import main
-from consensus_mj.paths import scenarios_dir
+from consensus_mj.resources import scenarios_dir
 from conftest import run_cli
 
 BASE = (scenarios_dir() / "paper-case2-dobc.toml").read_text()

@@ -6,11 +6,11 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from consensus_mj import load_scenario
-from consensus_mj.control import consensus_term, control_law, observer_update
-from consensus_mj.exosystem import Exosystem, expm_and_integral
-from consensus_mj.loop import run_loop
-from consensus_mj.plant_ideal import IdealPlant
-from consensus_mj.topology import random_spanning_graph
+from consensus_mj.control.dobc import consensus_term, control_law, observer_update
+from consensus_mj.model.exosystem import Exosystem, expm_and_integral
+from consensus_mj.sim.loop import run_loop
+from consensus_mj.plants.ideal import IdealPlant
+from consensus_mj.model.topology import random_spanning_graph
 
 W = np.array([[0.0, 2.0], [-2.0, 0.0]])
 C = np.array([1.0, 0.0])

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from consensus_mj.cli import main
-from consensus_mj.paths import scenarios_dir
+from consensus_mj.resources import scenarios_dir
 from tomlw import dumps
 
 BASE = tomllib.loads((scenarios_dir() / "paper-case2-dobc.toml").read_text())

@@ -10,10 +10,10 @@ from scipy.linalg import expm
 
 from consensus_mj import load_scenario, simulate
 from consensus_mj.cli import main
-from consensus_mj.loop import run_loop
-from consensus_mj.paths import models_dir, scenarios_dir
-from consensus_mj.plant_mujoco import MujocoPlant, build_team_xml
-from consensus_mj.scenario import ScenarioError
+from consensus_mj.sim.loop import run_loop
+from consensus_mj.resources import models_dir, scenarios_dir
+from consensus_mj.plants.mujoco import MujocoPlant, build_team_xml
+from consensus_mj.spec.scenario import ScenarioError
 
 BUNDLED = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
 NAMED_TYPES = [

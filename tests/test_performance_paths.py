@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from consensus_mj import load_scenario, simulate
-from consensus_mj.control import DOBCController, SampledDOBC, StructuredDOBC, make_controller
-from consensus_mj.metrics import MetricsAccumulator, tracking_metrics
-from consensus_mj.scenario import ScenarioError
+from consensus_mj.control.dobc import DOBCController, SampledDOBC, StructuredDOBC, make_controller
+from consensus_mj.sim.metrics import MetricsAccumulator, tracking_metrics
+from consensus_mj.spec.scenario import ScenarioError
 
 
 @pytest.mark.parametrize("implementation", [SampledDOBC, StructuredDOBC])

@@ -13,7 +13,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from consensus_mj.cli import main
-from consensus_mj.paths import scenarios_dir
+from consensus_mj.resources import scenarios_dir
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -148,7 +148,7 @@ def test_signal_mid_run_leaves_valid_files(tmp_path, sig, code):
 
 
 def test_exception_in_the_loop_keeps_valid_files(tmp_path, monkeypatch):
-    from consensus_mj import plant_mujoco
+    from consensus_mj.plants import mujoco as plant_mujoco
 
     calls = {"n": 0}
     original = plant_mujoco.MujocoPlant.advance
@@ -197,7 +197,7 @@ def test_connect_streams_to_a_running_viewer(tmp_path):
     server = subprocess.Popen([str(RERUN), "--port", str(port), "--save", str(received)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, env={**os.environ, "RERUN_ANALYTICS": "0"})
     try:
-        from consensus_mj.recording import viewer_reachable
+        from consensus_mj.io.recording import viewer_reachable
 
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         deadline = time.time() + 30

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from consensus_mj import load_scenario, simulate
-from consensus_mj import outputs
+from consensus_mj.io import outputs
 from consensus_mj.cli import main
-from consensus_mj.paths import scenarios_dir
+from consensus_mj.resources import scenarios_dir
 
 BUNDLED = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
 BASE = (scenarios_dir() / "paper-case2-dobc.toml").read_text()

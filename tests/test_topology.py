@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from consensus_mj.topology import Graph, Schedule, laplacian, random_spanning_graph, unreachable_agents
+from consensus_mj.model.topology import Graph, Schedule, laplacian, random_spanning_graph, unreachable_agents
 
 
 @st.composite

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from consensus_mj import load_scenario, simulate
-from consensus_mj.analysis import analyze_setup
+from consensus_mj.sim.proof import prove
 
 
 def envelope_bound(setup) -> float:
@@ -18,7 +18,7 @@ def envelope_bound(setup) -> float:
     Sampling adds a lag of half a control period: (h / 2) rms(v0).
     """
     s = setup.scenario
-    alpha = max(m["theta_spectral_abscissa"] for m in analyze_setup(setup)["modes"])
+    alpha = max(m["theta_spectral_abscissa"] for m in prove(setup).report["modes"])
     T1, T2, h = s.transient, s.duration, s.control_period
     M = np.max(np.abs(setup.initial_positions - setup.reference.position(0.0))) + np.max(
         np.abs(setup.reference.velocity_at(0.0))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
+from ..colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
 from .outputs import OutputError
 
 __all__ = ["plot_run_dir"]

@@ -21,16 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from . import analysis
-from .exosystem import Exosystem
-from .paths import bundled_scenario, scenarios_dir
-from .reference import Reference
-from .topology import Graph, Schedule, random_spanning_graph
+from ..model import analysis
+from ..model.exosystem import Exosystem
+from ..resources import bundled_scenario, bundled_scenario_names
 
 __all__ = [
     "ScenarioError",
     "Scenario",
-    "Setup",
     "PlantConfig",
     "load_scenario",
     "parse_scenario",
@@ -338,64 +335,11 @@ class Scenario:
         _check_timing(new)
         return new
 
-    def realize(self, *, allow_unproven: bool = False) -> "Setup":
-        """Draw the seeded values and check the gains (Theorem 4, Lemma 7).
+    def realize(self) -> "Setup":
+        """Draw the seeded values: see :func:`consensus_mj.spec.setup.realize`."""
+        from .setup import realize  # same layer; setup builds on this module
 
-        Raises
-        ------
-        ScenarioError
-            A mode's gamma is not below its exact Theorem 4 bound, or
-            ``W + K C`` is not Hurwitz, unless ``allow_unproven``.
-        """
-        rng = np.random.default_rng(self.seed)
-        graphs = _build_graphs(self, rng)
-        if isinstance(self.initial_positions, Uniform):
-            lo, hi = self.initial_positions.low, self.initial_positions.high
-            positions = rng.uniform(lo, hi, size=(self.n_agents, self.n_axes))
-        else:
-            positions = np.array(self.initial_positions, copy=True)
-        offsets = np.array(
-            [rng.uniform(o.low, o.high) if isinstance(o, Uniform) else o for o in self.reference_offsets]
-        )
-        n_sines = max((len(s) for s in self.reference_sines), default=0)
-        sine_table = np.zeros((3, self.n_axes, n_sines))
-        for a, sines in enumerate(self.reference_sines):
-            for j, term in enumerate(sines):
-                sine_table[:, a, j] = term
-        reference = Reference(
-            offset=offsets,
-            velocity=np.array(self.reference_velocities),
-            amplitude=sine_table[0],
-            frequency=sine_table[1],
-            phase=sine_table[2],
-        )
-        schedule = _build_schedule(self, graphs)
-        setup = Setup(
-            scenario=self,
-            graphs=graphs,
-            schedule=schedule,
-            initial_positions=positions,
-            reference=reference,
-        )
-        if not allow_unproven:
-            _check_proven(self, setup)
-        return setup
-
-
-@dataclass(frozen=True)
-class Setup:
-    """A scenario with its seeded values drawn: everything a run needs."""
-
-    scenario: Scenario
-    graphs: tuple[Graph, ...]
-    schedule: Schedule
-    initial_positions: np.ndarray
-    reference: Reference
-
-    def modes(self) -> np.ndarray:
-        """Topology mode at each control sample, shape (K + 1,)."""
-        s = self.scenario
-        return self.schedule.modes_at_samples(s.n_control_steps() + 1, s.control_period)
+        return realize(self)
 
 
 # ---------------------------------------------------------------- loading ---
@@ -439,7 +383,7 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     if not path.exists() and path.suffix == "" and len(path.parts) == 1:
         bundled = bundled_scenario(str(path_or_name))
         if bundled is None:
-            names = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+            names = bundled_scenario_names()
             raise ScenarioError(
                 f"{path_or_name}: no such file and no bundled scenario of that name "
                 f"(bundled: {', '.join(names)})"
@@ -843,77 +787,3 @@ _REGRESSION_KEYS = ("max_rms_after_transient", "max_settling_time", "max_disturb
 def _regression(top: _Reader) -> dict:
     reg = top.sub("regression", _REGRESSION_KEYS)
     return {key: reg.number(key, positive=True) for key in _REGRESSION_KEYS if reg.has(key)}
-
-
-# ----------------------------------------------------------- realization ---
-
-
-def _build_graphs(s: Scenario, rng: np.random.Generator) -> tuple[Graph, ...]:
-    if s.generated is not None:
-        roots = rng.integers(0, s.n_agents, size=s.generated.modes)
-        return tuple(
-            random_spanning_graph(
-                s.n_agents,
-                rng,
-                extra_edges=s.generated.extra_edges,
-                root=int(root),
-                pin_gain=s.generated.pin_gain,
-                n_pinned=s.generated.pinned,
-                name=f"g{i + 1}",
-            )
-            for i, root in enumerate(roots)
-        )
-    graphs = []
-    for g, spec in enumerate(s.graphs):
-        edges = np.array(spec.edges, dtype=float).reshape(-1, 3)
-        pinning = np.zeros(s.n_agents)
-        for agent, gain in spec.pinning:
-            pinning[agent] = gain
-        graph = Graph(
-            n_agents=s.n_agents,
-            receivers=edges[:, 0].astype(np.int64),
-            senders=edges[:, 1].astype(np.int64),
-            weights=edges[:, 2],
-            pinning=pinning,
-            name=spec.name,
-        )
-        missing = graph.unreachable()
-        if missing.size:
-            listed = ", ".join(str(i + 1) for i in missing[:10]) + (" ..." if missing.size > 10 else "")
-            raise ScenarioError(
-                f"{s.source}: topology.graphs[{g}]: agent(s) {listed} cannot be reached from the leader "
-                "(Lemma 2 needs a path from a pinned agent to every agent)"
-            )
-        graphs.append(graph)
-    return tuple(graphs)
-
-
-def _build_schedule(s: Scenario, graphs: tuple[Graph, ...]) -> Schedule:
-    if s.switch_sequence:
-        names = [g.name for g in graphs]
-        return Schedule(
-            switch_times=np.array(s.switch_times),
-            sequence=np.array([names.index(n) for n in s.switch_sequence], dtype=np.int64),
-        )
-    if s.switch_period is not None and len(graphs) > 1:
-        return Schedule.cycle(len(graphs), s.switch_period, s.duration)
-    return Schedule.fixed()
-
-
-def _check_proven(s: Scenario, setup: Setup) -> None:
-    used = sorted(set(setup.schedule.sequence.tolist()))
-    for mode in used:
-        graph = setup.graphs[mode]
-        bound = analysis.theorem4_bound(analysis.pinned_laplacian_eigenvalues(graph))
-        if not s.gamma < bound:
-            raise ScenarioError(
-                f"{s.source}: controller.gamma: {s.gamma} is not below the exact Theorem 4 bound (10) "
-                f"{bound:.4g} of topology mode {graph.name!r} (pass --allow-unproven to run it anyway)"
-            )
-    if s.observer:
-        poles = analysis.observer_poles(s.W, s.C, s.K)
-        if not np.all(poles.real < 0):
-            raise ScenarioError(
-                f"{s.source}: observer.K: W + K C is not Hurwitz (poles {np.round(poles, 4).tolist()}), "
-                "Lemma 7 fails (pass --allow-unproven to run it anyway)"
-            )

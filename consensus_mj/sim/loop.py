@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import make_controller
+from ..control.dobc import make_controller
 from .metrics import MetricsAccumulator
-from .scenario import Setup
+from ..spec.setup import Setup
 
 __all__ = ["RunResult", "run_loop", "Interrupted", "ARRAY_KEYS"]
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .exosystem import Exosystem, expm_and_integral
+from ..model.exosystem import Exosystem, expm_and_integral
 
 __all__ = ["IdealPlant"]
 

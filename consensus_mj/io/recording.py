@@ -33,7 +33,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
+from ..colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
 
 __all__ = ["write_recording", "WORLD_RATE_HZ", "CHUNK_ROWS"]
 

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .exosystem import Exosystem, expm_and_integral
-from .reference import Reference
-from .topology import Graph
+from ..model.exosystem import Exosystem, expm_and_integral
+from ..model.reference import Reference
+from ..model.topology import Graph
 
 __all__ = [
     "consensus_term",

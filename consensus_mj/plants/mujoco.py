@@ -26,10 +26,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .colors import LEADER_COLOR, agent_colors
-from .exosystem import expm_and_integral
-from .paths import models_dir
-from .scenario import ScenarioError, Setup
+from ..colors import LEADER_COLOR, agent_colors
+from ..model.exosystem import expm_and_integral
+from ..resources import models_dir
+from ..spec.scenario import ScenarioError
+from ..spec.setup import Setup
 
 __all__ = ["build_team_xml", "MujocoPlant", "ROBOT_FILES"]
 

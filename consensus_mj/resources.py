@@ -1,0 +1,43 @@
+"""Where the bundled scenarios and MJCF models are read from.
+
+They live at the top of the repository (``scenarios/``, ``models/``) and are
+installed inside the package as ``consensus_mj/scenarios`` and
+``consensus_mj/models`` (see ``pyproject.toml``), so a wheel and an editable
+checkout find them the same way: through :mod:`importlib.resources`.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+__all__ = ["scenarios_dir", "models_dir", "bundled_scenario", "bundled_scenario_names"]
+
+
+def _data_dir(name: str) -> Path:
+    try:
+        return Path(str(resources.files(f"consensus_mj.{name}")))
+    except ModuleNotFoundError:  # a source tree used without installing it
+        return Path(__file__).resolve().parent.parent / name
+
+
+def scenarios_dir() -> Path:
+    """Directory of the bundled ``<name>.toml`` scenario files."""
+    return _data_dir("scenarios")
+
+
+def models_dir() -> Path:
+    """Directory of the bundled MJCF models."""
+    return _data_dir("models")
+
+
+def bundled_scenario_names() -> list[str]:
+    """Stems of the bundled scenario files, sorted."""
+    return sorted(path.stem for path in scenarios_dir().glob("*.toml"))
+
+
+def bundled_scenario(name: str) -> Path | None:
+    """Path of the bundled ``<name>.toml`` if it exists."""
+    if name not in bundled_scenario_names():
+        return None
+    return scenarios_dir() / f"{name}.toml"
