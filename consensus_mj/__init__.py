@@ -1,13 +1,34 @@
 """consensus_mj: DOBC consensus tracking of a time-varying reference on robot teams.
 
 Implements "Consensus Tracking of Multiagent Systems with Time-Varying
-Reference State and Exogenous Disturbances" (see ``shared/paper``), with the
-corrections listed in its NOTES.md.
+Reference State and Exogenous Disturbances" with the corrections listed in
+``docs/theory.md``. The public API (``load_scenario``, ``simulate``, ...) is
+imported on first use, so that ``consensus-mj --help`` stays fast.
 """
 
-from .api import load_scenario, simulate
-from .sim.loop import RunResult
-from .spec.scenario import Scenario, ScenarioError
+from __future__ import annotations
 
-__all__ = ["load_scenario", "simulate", "RunResult", "Scenario", "ScenarioError"]
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+
+__all__ = [
+    "load_scenario",
+    "prepare",
+    "execute",
+    "simulate",
+    "compare",
+    "Prepared",
+    "RunResult",
+    "RunMetrics",
+    "CompareMetrics",
+    "Scenario",
+    "ScenarioError",
+    "__version__",
+]
+
+
+def __getattr__(name: str):
+    if name in __all__ and name != "__version__":
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'consensus_mj' has no attribute {name!r}")

@@ -11,31 +11,29 @@ A scenario's optional ``[regression]`` table bounds its metrics:
 
 from __future__ import annotations
 
-import sys
+import re
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .api import make_plant
 from .io.outputs import write_text
-from .sim.loop import run_loop
-from .sim.proof import gate, prove
+from .sim.pipeline import execute, prepare
+from .sim.results import RunMetrics, dobc_improvement
 from .spec.scenario import Scenario
 
-__all__ = ["BOUNDS", "CheckRow", "check_scenario", "format_rows", "junit_xml"]
+__all__ = ["BOUNDS", "CheckRow", "check_scenario", "format_rows", "junit_xml", "write_junit"]
 
 # key -> (what, how the value is read from the DOBC and open-loop metrics, "max" or "min")
-BOUNDS = {
-    "max_rms_after_transient": ("rms |x - x0| after transient [m]", lambda on, off: on["tracking"]["rms_after_transient"], "max"),
-    "max_settling_time": ("settling time [s]", lambda on, off: on["tracking"]["settling_time"], "max"),
-    "max_disturbance_rms": ("rms |d - dhat| after transient [m/s]", lambda on, off: on["disturbance"]["rms_estimation_error_after_transient"], "max"),
-    "min_dobc_improvement": (
-        "rms open / rms DOBC",
-        lambda on, off: (off["tracking"]["rms_after_transient"] / on["tracking"]["rms_after_transient"])
-        if on["tracking"]["rms_after_transient"] and off["tracking"]["rms_after_transient"] is not None
-        else None,
-        "min",
+BOUNDS: dict[str, tuple[str, Callable[[RunMetrics, RunMetrics | None], float | None], str]] = {
+    "max_rms_after_transient": ("rms |x - x0| after transient [m]", lambda on, off: on.tracking.rms_after_transient, "max"),
+    "max_settling_time": ("settling time [s]", lambda on, off: on.tracking.settling_time, "max"),
+    "max_disturbance_rms": (
+        "rms |d - dhat| after transient [m/s]",
+        lambda on, off: on.disturbance.rms_estimation_error_after_transient,
+        "max",
     ),
+    "min_dobc_improvement": ("rms open / rms DOBC", lambda on, off: dobc_improvement(on, off), "min"),
 }
 
 
@@ -56,19 +54,18 @@ class CheckRow:
         return BOUNDS[self.key][0] if self.key in BOUNDS else self.key
 
 
-def check_scenario(scenario: Scenario) -> list[CheckRow]:
+def check_scenario(scenario: Scenario, *, should_stop: Callable[[], str | None] | None = None) -> list[CheckRow]:
     """Run ``scenario`` (and its DOBC-off twin when needed) and test every bound.
 
     A run that does not end with status ``ok`` fails every bound. A
     scenario without bounds gives one passing row with key ``(no bounds)``.
     """
-    setup = scenario.realize()
-    gate(prove(setup), allow_unproven=False)
-    on = run_loop(setup, make_plant(setup, scenario.plant.kind), dobc=scenario.observer)
+    prepared = prepare(scenario)
+    on = execute(prepared, dobc=scenario.observer, should_stop=should_stop).metrics
     seconds = on.wall_time_s
     off = None
-    if "min_dobc_improvement" in scenario.regression:
-        off = run_loop(setup, make_plant(setup, scenario.plant.kind), dobc=False)
+    if "min_dobc_improvement" in scenario.regression and on.status != "interrupted":
+        off = execute(prepared, dobc=False, should_stop=should_stop).metrics
         seconds += off.wall_time_s
     status = on.status if off is None or off.status == "ok" else f"{on.status} / open {off.status}"
     if not scenario.regression:
@@ -76,7 +73,7 @@ def check_scenario(scenario: Scenario) -> list[CheckRow]:
     rows = []
     for key, bound in scenario.regression.items():
         _, read, kind = BOUNDS[key]
-        value = read(on.metrics, None if off is None else off.metrics)
+        value = None if key == "min_dobc_improvement" and off is None else read(on, off)
         ok = status == "ok" and value is not None and (value <= bound if kind == "max" else value >= bound)
         rows.append(CheckRow(scenario.name, key, value, bound, ok, status, seconds))
     return rows
@@ -96,6 +93,14 @@ def format_rows(rows: list[CheckRow]) -> str:
     return "\n".join(lines)
 
 
+# Characters XML 1.0 cannot hold, even escaped.
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ufffe\uffff]")
+
+
+def _xml_text(text: str) -> str:
+    return _NOT_XML.sub("\N{REPLACEMENT CHARACTER}", text)
+
+
 def junit_xml(rows: list[CheckRow]) -> str:
     """JUnit XML: one testsuite, one testcase per scenario and bound."""
     failures = sum(not r.passed for r in rows)
@@ -107,37 +112,15 @@ def junit_xml(rows: list[CheckRow]) -> str:
     for row in rows:
         # A scenario's run time is shared by its bounds, so the cases add up to the suite.
         seconds = row.seconds / per_scenario[row.scenario]
-        case = ET.SubElement(suite, "testcase", classname=f"consensus_mj.check.{row.scenario}", name=row.key, time=f"{seconds:.3f}")
+        case = ET.SubElement(suite, "testcase", classname=_xml_text(f"consensus_mj.check.{row.scenario}"), name=row.key, time=f"{seconds:.3f}")
         if not row.passed:
             value = "none" if row.value is None else f"{row.value:.6g}"
             limit = "none" if row.bound is None else f"{row.bound:.6g}"
-            failure = ET.SubElement(case, "failure", message=f"{row.description}: {value}, bound {limit} (run {row.status})")
-            failure.text = f"{row.scenario}: {row.key} = {value}, bound {limit}, run status {row.status}"
+            failure = ET.SubElement(case, "failure", message=_xml_text(f"{row.description}: {value}, bound {limit} (run {row.status})"))
+            failure.text = _xml_text(f"{row.scenario}: {row.key} = {value}, bound {limit}, run status {row.status}")
     ET.indent(suite, space="  ")
     return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(suite, encoding="unicode") + "\n"
 
 
 def write_junit(path: Path, rows: list[CheckRow]) -> None:
     write_text(Path(path), junit_xml(rows))
-
-
-class Progress:
-    """A one-line progress bar on stderr, shown only on a terminal."""
-
-    def __init__(self, total: int, *, stream=None) -> None:
-        self.total = total
-        self.stream = stream or sys.stderr
-        self.enabled = total > 1 and getattr(self.stream, "isatty", lambda: False)()
-
-    def show(self, done: int, label: str) -> None:
-        if not self.enabled:
-            return
-        width = 30
-        filled = int(width * done / self.total)
-        self.stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} {label:<24}")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\r" + " " * 70 + "\r")
-            self.stream.flush()

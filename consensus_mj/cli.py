@@ -1,84 +1,93 @@
-"""The ``consensus-mj`` command: ``run``, ``compare``, ``analyze`` and ``plot``.
+"""The consensus-mj command: run, compare, check, analyze, plot, schema.
 
-Exit status: 0 done, 1 an exception stopped the run (outputs so far are
-written), 2 bad input (one line on stderr, nothing written), 3 the run
-diverged, 130 / 143 interrupted by SIGINT / SIGTERM.
+Exit status: 0 done; 1 an exception or a write error stopped the work
+(outputs so far are written); 2 bad input (one line on stderr, nothing
+written); 3 the run diverged; 130 / 143 interrupted by SIGINT / SIGTERM.
+
+Only the standard library is imported here at start-up: numpy, scipy,
+mujoco, rerun and matplotlib are imported by the commands that need them,
+so ``--help`` and ``--version`` answer at once.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import json
-import math
+import logging
 import signal
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from .api import apply_overrides, make_plant
-from .io.outputs import OutputError, prepare_run_dir, write_json, write_npz, write_text
-from .sim.loop import Interrupted, RunResult, run_loop
-from .sim.proof import gate, prove
-from .spec.scenario import PLANT_KINDS, ScenarioError, load_scenario
+from . import __version__
 
 __all__ = ["main"]
 
 DEFAULT_SCENARIO = "paper-case2-dobc"
 DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
+PLANT_CHOICES = ("ideal", "mujoco")
 EXIT_ERROR = 1
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 3
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 
+log = logging.getLogger("consensus_mj")
+
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line usage errors."""
+    """argparse with one-line usage errors (exit 2)."""
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="consensus-mj", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    common = argparse.ArgumentParser(add_help=False)
+    verbosity = common.add_mutually_exclusive_group()
+    verbosity.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    verbosity.add_argument("-v", "--verbose", action="store_true", help="log the pipeline's stages")
 
-    run = sub.add_parser("run", help="simulate a scenario and write its outputs")
+    parser = _Parser(
+        prog="consensus-mj",
+        description="DOBC consensus tracking of a time-varying reference on MuJoCo robot teams.",
+        epilog="Exit status: 0 done, 1 error, 2 bad input, 3 diverged, 130/143 SIGINT/SIGTERM.",
+        parents=[common],
+    )
+    parser.add_argument("--version", action="version", version=f"consensus-mj {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
+
+    run = sub.add_parser("run", parents=[common], help="simulate a scenario and write its run directory")
     _simulation_flags(run, default_out="runs/<scenario name>/")
     run.add_argument("--no-dobc", action="store_true", help="run law (7) without the disturbance observer")
 
-    cmp_ = sub.add_parser("compare", help="run a scenario with DOBC on and off into one recording")
+    cmp_ = sub.add_parser("compare", parents=[common], help="run a scenario with DOBC on and off into one recording")
     _simulation_flags(cmp_, default_out="runs/<scenario name>-compare/")
 
-    chk = sub.add_parser("check", help="run scenarios against their [regression] bounds")
+    chk = sub.add_parser("check", parents=[common], help="run scenarios against their [regression] bounds")
     chk.add_argument("scenarios", nargs="*", help="paths or bundled names (default: every bundled scenario)")
     chk.add_argument("--junit", type=Path, metavar="FILE", help="also write a JUnit XML report")
 
-    plot = sub.add_parser("plot", help="write PNG figures in the style of the paper's Figures 2-5")
-    plot.add_argument("run_dir", type=Path, help="a run directory (trajectory.npz, metrics.json)")
-    plot.add_argument("--out", type=Path, help="where to write the PNGs (default RUN_DIR/figures/)")
-
-    ana = sub.add_parser("analyze", help="print the paper's stability conditions for a scenario")
+    ana = sub.add_parser("analyze", parents=[common], help="print the paper's stability conditions for a scenario")
     ana.add_argument("scenario", help="path or bundled name")
     ana.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ana.add_argument("--seed", type=int, help="override the scenario's seed (generated graphs)")
+
+    plot = sub.add_parser("plot", parents=[common], help="write PNG figures in the style of the paper's Figures 2-5")
+    plot.add_argument("run_dir", type=Path, help="a run or compare directory (trajectory*.npz, metrics.json)")
+    plot.add_argument("--out", type=Path, help="where to write the PNGs (default RUN_DIR/figures/)")
+
+    sub.add_parser("schema", parents=[common], help="print the JSON Schema of the scenario file format")
     return parser
 
 
 def _simulation_flags(parser: argparse.ArgumentParser, *, default_out: str) -> None:
-    """Flags shared by ``run`` and ``compare``."""
+    """Flags shared by run and compare."""
     parser.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, help=f"path or bundled name (default {DEFAULT_SCENARIO})")
-    parser.add_argument("--plant", choices=PLANT_KINDS, help="override the scenario's plant.kind")
+    parser.add_argument("--plant", choices=PLANT_CHOICES, help="override the scenario's plant.kind")
     parser.add_argument("--out", type=Path, help=f"output directory (default {default_out})")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--duration", type=float, help="override the duration [s] (the evaluation window keeps its fraction)")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing output directory")
-    parser.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region")
-    _recording_flags(parser)
-
-
-def _recording_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--force", action="store_true", help="replace an existing output directory as a whole")
+    parser.add_argument("--allow-unproven", action="store_true", help="run gains outside the proven region (recorded as an event)")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
     parser.add_argument(
         "--connect", nargs="?", const=DEFAULT_VIEWER, metavar="URL",
@@ -86,27 +95,163 @@ def _recording_flags(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# ------------------------------------------------------------------ signals --
+
+
+class _Signals:
+    """SIGINT / SIGTERM: remember the first; raise only while starting up.
+
+    During start-up (loading, proofs, building the plant) nothing is held,
+    so the first signal raises :class:`Interrupted`. The loop polls
+    :meth:`pending` instead, and while outputs are written signals are only
+    remembered. A second signal never raises: an orderly stop stays orderly.
+    """
+
+    def __init__(self) -> None:
+        self.first: str | None = None
+        self.count = 0  # signals received
+        self.raising = False
+        self._previous: dict = {}
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum, _frame) -> None:
+        from .sim.loop import Interrupted
+
+        name = signal.Signals(signum).name
+        self.count += 1
+        if self.first is not None:
+            return
+        self.first = name
+        if self.raising:
+            self.raising = False
+            raise Interrupted(name)
+
+    def pending(self) -> str | None:
+        return self.first
+
+    @contextlib.contextmanager
+    def interruptible(self):
+        """Start-up: the first signal raises Interrupted (at once if one came already)."""
+        from .sim.loop import Interrupted
+
+        if self.first is not None:
+            raise Interrupted(self.first)
+        self.raising = True
+        try:
+            yield
+        finally:
+            self.raising = False
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time (tests swap it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
+
+
+def _configure_logging(level: int) -> None:
+    """``consensus-mj: warning: ...`` lines on stderr for the package's loggers."""
+    if not any(isinstance(h, _StderrHandler) for h in log.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("consensus-mj: %(levelname)s: %(message)s"))
+        log.addHandler(handler)
+        log.propagate = False
+    log.setLevel(level)
+    logging.addLevelName(logging.WARNING, "warning")
+    logging.addLevelName(logging.INFO, "info")
+    logging.addLevelName(logging.DEBUG, "debug")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    _configure_logging(logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.WARNING)
+    signals = _Signals()
+    signals.install()
     try:
-        if args.command == "analyze":
-            return _analyze(args)
-        if args.command == "plot":
-            from .io.figures import plot_run_dir  # matplotlib is an optional extra
-
-            return plot_run_dir(args.run_dir, args.out)
-        if args.command == "compare":
-            return _compare(args)
-        if args.command == "check":
-            return _check(args)
-        return _run(args)
-    except (ScenarioError, OutputError) as error:
-        print(f"consensus-mj: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return _dispatch(args, signals, sys.argv if argv is None else ["consensus-mj", *argv])
     except BrokenPipeError:
         # stdout closed early (e.g. piped into head): not an error of ours.
         sys.stderr.close()
         return 0
+    finally:
+        signals.restore()
+
+
+def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
+    from .io.outputs import OutputError
+    from .sim.loop import Interrupted
+    from .spec.scenario import ScenarioError
+
+    try:
+        if args.command == "schema":
+            return _schema()
+        if args.command == "analyze":
+            with signals.interruptible():
+                return _analyze(args)
+        if args.command == "plot":
+            from .io.figures import plot_run_dir  # matplotlib is an optional extra
+
+            return plot_run_dir(args.run_dir, args.out, quiet=args.quiet)
+        if args.command == "check":
+            return _check(args, signals)
+        return _simulate(args, signals, argv)
+    except ScenarioError as error:
+        _error(str(error))
+        return EXIT_BAD_INPUT
+    except OutputError as error:
+        _error(str(error))
+        return EXIT_BAD_INPUT
+    except Interrupted as stop:
+        _error(f"interrupted by {stop.signal_name}; nothing written")
+        return EXIT_SIGNAL.get(stop.signal_name, 130)
+
+
+def _error(message: str) -> None:
+    print(f"consensus-mj: error: {_printable(message)}", file=sys.stderr)
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped (names from files never reach the terminal raw)."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+
+
+def _say(args, text: str) -> None:
+    if not args.quiet:
+        print(text, flush=True)
+
+
+def _progress(args, total: int, label: str):
+    """A tqdm bar on stderr when it is a terminal (and not -q), else None."""
+    if args.quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="step", unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True)
+
+
+# ------------------------------------------------------------------ schema --
+
+
+def _schema() -> int:
+    import json
+
+    from .spec.scenario import scenario_json_schema
+
+    print(json.dumps(scenario_json_schema(), indent=2))
+    return 0
 
 
 # ------------------------------------------------------------------ analyze --
@@ -118,36 +263,31 @@ def _fmt_complex(z: list[float]) -> str:
 
 
 def _fmt_bound(value: float) -> str:
-    return "none (all real)" if math.isinf(value) else f"{value:.3f}"
-
-
-def _json_safe(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
+    return "none (all real)" if value == float("inf") else f"{value:.3f}"
 
 
 def _analyze(args) -> int:
-    scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed)
-    setup = scenario.realize()
-    report = prove(setup).report
+    import json
+
+    from .sim.pipeline import prepare
+    from .sim.results import to_json
+
+    prepared = prepare(args.scenario, seed=args.seed, allow_unproven=True)
+    report = prepared.proof.report
     if args.json:
-        print(json.dumps(_json_safe(report), indent=2))
+        print(json.dumps(to_json(report), indent=2))
         return 0
     print(f"scenario {report['scenario']}: {report['agents']} agents, axes {', '.join(report['axes'])}, gamma = {report['gamma']:g}")
-    print(f"{'mode':<6} {'reach':<6} {'bound (10) exact':>16} {'paper form':>11} {'Theta abscissa':>15}  eig(L + B)")
+    rows = []
     for mode in report["modes"]:
         eig = mode["eigenvalues_Lbar"]
         shown = ", ".join(_fmt_complex(z) for z in eig[:6]) + (f", ... ({len(eig)} in all)" if len(eig) > 6 else "")
-        print(
-            f"{mode['name']:<6} {'yes' if mode['leader_reaches_all'] else 'NO':<6} "
-            f"{_fmt_bound(mode['theorem4_bound_exact']):>16} {_fmt_bound(mode['theorem4_bound_paper_form']):>11} "
-            f"{mode['theta_spectral_abscissa']:>15.4f}  {shown}{'' if mode['used'] else '  (not used)'}"
-        )
+        rows.append([
+            mode["name"], "yes" if mode["leader_reaches_all"] else "NO", _fmt_bound(mode["theorem4_bound_exact"]),
+            _fmt_bound(mode["theorem4_bound_paper_form"]), f"{mode['theta_spectral_abscissa']:.4f}",
+            shown + ("" if mode["used"] else "  (not used)"),
+        ])
+    print(_table(["mode", "reach", "bound (10) exact", "paper form", "Theta abscissa", "eig(L + B)"], rows, align="<<>>><"))
     print(
         f"Theorem 4: gamma < {_fmt_bound(report['theorem4_bound_exact'])} (exact (10)); "
         f"the paper's quoted form gives {_fmt_bound(report['theorem4_bound_paper_form'])}"
@@ -167,246 +307,257 @@ def _analyze(args) -> int:
         print(
             f"Lemma 7 read literally (25): symmetric part of W + K C has eigenvalues {sym}: "
             f"{'negative definite' if obs['lemma7_negative_definite'] else 'not negative definite'}"
-            " (Hurwitz is what (24) needs; NOTES.md item 3)"
+            " (Hurwitz is what (24) needs; docs/theory.md)"
         )
     print(f"verdict: {report['verdict']}")
     return 0
 
 
-# ---------------------------------------------------------------------- run --
+def _table(header: list[str], rows: list[list[str]], *, align: str) -> str:
+    """Columns as wide as their widest cell, two spaces apart: values never run together."""
+    widths = [max(len(str(cell)) for cell in column) for column in zip(header, *rows)]
+    lines = []
+    for row in [header, *rows]:
+        cells = [f"{str(cell):{a}{w}}" for cell, a, w in zip(row, align, widths)]
+        lines.append("  ".join(cells).rstrip())
+    return "\n".join(lines)
 
 
-def _on_signal(signum, _frame):
-    raise Interrupted(signal.Signals(signum).name)
+# ------------------------------------------------------------- run, compare --
 
 
-@contextlib.contextmanager
-def _signals_interrupt():
-    """SIGINT / SIGTERM raise Interrupted: the loop stops and keeps its data."""
-    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+def _simulate(args, signals: _Signals, argv: list[str]) -> int:
+    """run and compare: prepare (interruptible), loop (polled), write (signals held)."""
+    from dataclasses import replace
+
+    from .io.provenance import provenance
+    from .io.rundir import RunDirectory
+    from .sim.pipeline import compare, execute, make_plant, prepare
+
+    comparing = args.command == "compare"
+    with signals.interruptible():
+        prepared = prepare(args.scenario, plant=args.plant, seed=args.seed, duration=args.duration,
+                           allow_unproven=args.allow_unproven)
+        s = prepared.scenario
+        if comparing and not s.observer:
+            from .spec.scenario import ScenarioError
+
+            raise ScenarioError(f"{s.source}: observer.enabled: compare needs the observer on (it runs with and without it)")
+        log.info("prepared %s: %s", s.name, prepared.proof.verdict)
+        plant = make_plant(prepared.setup, prepared.plant)  # builds (and for MuJoCo compiles) the team
+    overrides = dict(prepared.overrides)
+    if not comparing and args.no_dobc:
+        overrides["dobc"] = False
+    info = provenance(argv=argv, overrides=overrides)
+    target = args.out or Path("runs") / (f"{s.name}-compare" if comparing else s.name)
+    with RunDirectory(target, force=args.force) as rundir:
+        for stale in rundir.removed_stale:
+            log.warning("removed %s, left by a run that was killed", stale)
+        _say(args, f"{s.name}: simulating {s.duration:g} s of {s.n_agents} agents on the {prepared.plant} plant -> {target}/")
+        steps = s.n_control_steps() + 1
+        bar = _progress(args, steps * (2 if comparing else 1), s.name)
+        if comparing:
+            offsets = {"dobc": 0, "open": steps}
+            tick = None if bar is None else (lambda label, done: bar.update(offsets[label] + done - bar.n))
+            results, combined = compare(prepared, progress=tick, should_stop=signals.pending)
+            combined = replace(combined, provenance=info)
+        else:
+            tick = None if bar is None else (lambda done: bar.update(done - bar.n))
+            result = execute(prepared, dobc=not args.no_dobc, plant=plant, progress=tick, should_stop=signals.pending)
+            results, combined = {"": result}, None
+        if bar is not None:
+            bar.close()
+        results = {label: _with_provenance(r, info) for label, r in results.items()}
+        written, failure = _write_outputs(args, prepared, rundir, plant, results, signals)
+        if signals.pending():
+            results = {label: _interrupted_while_writing(r, signals.pending()) for label, r in results.items()}
+        written_metrics, metrics_failure = _write_metrics(rundir, results, combined)
+        failure = failure or metrics_failure
+        written = written_metrics + written
+        if written:  # keep what is complete; a directory with nothing in it is not kept
+            rundir.commit()
+    for label, result in results.items():
+        _print_summary(args, result)
+    if combined is not None and combined.dobc_improvement is not None and not args.quiet:
+        print(f"DOBC improvement (rms open / rms DOBC): {combined.dobc_improvement:.1f}x")
+    if written:
+        _say(args, f"  wrote {target}/: {', '.join(written)}")
+    return _exit_status(list(results.values()), signals, failure)
+
+
+def _with_provenance(result, info: dict):
+    from dataclasses import replace
+
+    result.metrics = replace(result.metrics, provenance=info)
+    return result
+
+
+def _interrupted_while_writing(result, signal_name: str):
+    """A run whose outputs were being written when a signal came did not finish as a process."""
+    from dataclasses import replace
+
+    from .sim.events import Event, EventKind
+
+    if result.status != "ok":
+        return result
+    event = Event(result.metrics.simulated_time, EventKind.INTERRUPTED, f"interrupted by {signal_name} while writing outputs")
+    events = [*result.metrics.events, event]
+    result.status, result.interrupted_by, result.events = "interrupted", signal_name, events
+    result.metrics = replace(result.metrics, status="interrupted", events=events)
+    return result
+
+
+def _write_outputs(args, prepared, rundir, plant, results: dict, signals: _Signals) -> tuple[list[str], str | None]:
+    """trajectory*.npz, scenario.toml, model.xml, recording.rrd; stops at the first write error or signal.
+
+    Returns the files written and the first error (one line), if any.
+    """
+    from .io.outputs import OutputError, write_bytes, write_npz, write_text
+
+    out = rundir.path
+    written: list[str] = []
+    jobs = []
+    for label, result in results.items():
+        name = f"trajectory_{label}.npz" if label else "trajectory.npz"
+        jobs.append((name, lambda path, result=result: write_npz(path, result.arrays())))
+    jobs.append(("scenario.toml", lambda path: write_bytes(path, prepared.scenario.source_bytes)))
+    model_xml = getattr(plant, "model_xml", None)
+    if model_xml is not None:
+        # The compiled team as built, so a run can be inspected and reproduced.
+        jobs.append(("model.xml", lambda path: write_text(path, model_xml)))
+    if not args.no_record or args.connect is not None:
+        jobs.append(("recording.rrd", lambda path: _record(args, prepared, path, results)))
+    seen = signals.count
+    for name, job in jobs:
+        if signals.count > seen and name == "recording.rrd":
+            break  # a signal while writing: stop promptly, keep the arrays, skip the recording
+        try:
+            if job(out / name) is not False:
+                written.append(name)
+        except OutputError as error:
+            return written, f"{rundir.final_name(str(error))} (outputs written before it are kept)"
+    return written, None
+
+
+def _record(args, prepared, path: Path, results: dict) -> bool:
+    from .io.recording import write_recording  # the only module that imports rerun
+
+    names = {"": "DOBC" if results[next(iter(results))].dobc else "law (7), no observer",
+             "dobc": "DOBC (26) + observer (21)", "open": "law (7), no observer"}
+    runs = [(f"{label}/" if label else "", names[label], result) for label, result in results.items()]
+    for warning in write_recording(None if args.no_record else path, prepared, runs, connect=args.connect):
+        log.warning("%s", warning)
+    return not args.no_record
+
+
+def _write_metrics(rundir, results: dict, combined) -> tuple[list[str], str | None]:
+    from dataclasses import replace
+
+    from .io.outputs import OutputError, write_json
+
+    if combined is not None:
+        data = replace(combined, runs={label: r.metrics for label, r in results.items()}).to_json()
+    else:
+        data = results[""].metrics.to_json()
     try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        write_json(rundir.path / "metrics.json", data)
+    except OutputError as error:
+        return [], rundir.final_name(str(error))
+    return ["metrics.json"], None
 
 
-@contextlib.contextmanager
-def _signals_deferred():
-    """SIGINT / SIGTERM are held while outputs are written; the list tells which came."""
-    pending: list[str] = []
-    previous = {
-        sig: signal.signal(sig, lambda signum, _f: pending.append(signal.Signals(signum).name))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
-    try:
-        yield pending
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
-def _prepare(args, *, dobc: bool = True):
-    """Load, override and realize the scenario of ``run``/``compare`` (no output yet)."""
-    scenario = apply_overrides(load_scenario(args.scenario), seed=args.seed, duration=args.duration, dobc=dobc)
-    setup = scenario.realize()
-    gate(prove(setup), allow_unproven=args.allow_unproven)
-    return scenario, setup, args.plant or scenario.plant.kind
-
-
-def _unproven_note(report: dict) -> tuple[str, ...]:
-    """An event for runs whose gains the checks would refuse (--allow-unproven)."""
-    return () if report["proven"] else (f"refused without --allow-unproven: {report['verdict']}",)
-
-
-def _announce(scenario, kind: str, out: Path) -> None:
-    print(
-        f"{scenario.name}: simulating {scenario.duration:g} s of {scenario.n_agents} agents on the {kind} plant -> {out}/",
-        flush=True,
-    )
-
-
-def _exit_status(results: list[RunResult], pending: list[str]) -> int:
+def _exit_status(results: list, signals: _Signals, failure: str | None) -> int:
+    if signals.pending():
+        return EXIT_SIGNAL.get(signals.pending(), 130)
     for result in results:
         if result.status == "interrupted":
             return EXIT_SIGNAL.get(result.interrupted_by, 130)
-    if pending:
-        return EXIT_SIGNAL.get(pending[0], 130)
+    if failure is not None:
+        _error(failure)
+        return EXIT_ERROR
     for result in results:
         if result.status == "error":
-            print(f"consensus-mj: {result.events[-1][1]} (outputs so far were written)", file=sys.stderr)
+            _error(f"{result.events[-1].text} (outputs so far were written)")
             return EXIT_ERROR
     if any(result.status == "diverged" for result in results):
         return EXIT_DIVERGED
     return 0
 
 
-def _record(args, out: Path, runs: list) -> list[str]:
-    if args.no_record and args.connect is None:
-        return []
-    from .io.recording import write_recording  # the only module that imports rerun
-
-    path = None if args.no_record else out / "recording.rrd"
-    for warning in write_recording(path, runs, connect=args.connect):
-        print(f"consensus-mj: warning: {warning}", file=sys.stderr)
-    return [] if path is None else ["recording.rrd"]
-
-
-def _run(args) -> int:
-    scenario, setup, kind = _prepare(args, dobc=not args.no_dobc)
-    plant = make_plant(setup, kind)
-    report = prove(setup).report
-    out = prepare_run_dir(args.out or Path("runs") / scenario.name, force=args.force)
-    written = []
-    model_xml = getattr(plant, "model_xml", None)
-    if model_xml is not None:
-        # The compiled team as built, so a run can be inspected and reproduced.
-        write_text(out / "model.xml", model_xml)
-        written.append("model.xml")
-
-    _announce(scenario, kind, out)
-    with _signals_interrupt():
-        result = run_loop(setup, plant, dobc=scenario.observer, notes=_unproven_note(report))
-    with _signals_deferred() as pending:
-        metrics = run_metrics(setup, result)
-        write_npz(out / "trajectory.npz", result.arrays())
-        write_json(out / "metrics.json", metrics)
-        written = ["metrics.json", "trajectory.npz"] + written
-        label = "DOBC" if result.dobc else "law (7), no observer"
-        written += _record(args, out, [("", label, setup, result, report, metrics)])
-    _print_summary(metrics, result, out, written)
-    return _exit_status([result], pending)
+def _num(value, spec: str = ".4f") -> str:
+    if value is None:
+        return "-"
+    if spec == ".4f" and 0 < abs(value) < 1e-3:
+        return format(value, ".2e")
+    if spec == ".4f" and abs(value) >= 1e5:
+        return format(value, ".4g")
+    return format(value, spec)
 
 
-def _compare(args) -> int:
-    scenario, setup, kind = _prepare(args)
-    if not scenario.observer:
-        raise ScenarioError(f"{scenario.source}: observer.enabled: compare needs the observer on (it runs with and without it)")
-    report = prove(setup).report
-    out = prepare_run_dir(args.out or Path("runs") / f"{scenario.name}-compare", force=args.force)
-    results = {}
-    _announce(scenario, kind, out)
-    with _signals_interrupt():
-        for label, dobc in (("dobc", True), ("open", False)):
-            # Same setup: identical initial conditions, graphs and disturbances.
-            results[label] = run_loop(setup, make_plant(setup, kind), dobc=dobc, notes=_unproven_note(report))
-            if results[label].status == "interrupted":
-                break
-    with _signals_deferred() as pending:
-        metrics = {label: run_metrics(setup, result) for label, result in results.items()}
-        combined = {"scenario": scenario.name, "plant": kind, "seed": scenario.seed, "runs": metrics}
-        if len(metrics) == 2:
-            dobc_rms = metrics["dobc"]["tracking"]["rms_after_transient"]
-            open_rms = metrics["open"]["tracking"]["rms_after_transient"]
-            combined["dobc_improvement"] = (open_rms / dobc_rms) if dobc_rms and open_rms is not None else None
-        written = ["metrics.json"]
-        for label, result in results.items():
-            write_npz(out / f"trajectory_{label}.npz", result.arrays())
-            written.append(f"trajectory_{label}.npz")
-        write_json(out / "metrics.json", combined)
-        names = {"dobc": "DOBC (26) + observer (21)", "open": "law (7), no observer"}
-        runs = [(f"{label}/", names[label], setup, result, report, metrics[label]) for label, result in results.items()]
-        written += _record(args, out, runs)
-    for label, result in results.items():
-        _print_summary(metrics[label], result, out, [])
-    improvement = combined.get("dobc_improvement")
-    if improvement is not None:
-        print(f"DOBC improvement (rms open / rms DOBC): {improvement:.1f}x")
-    print(f"  wrote {out}/: {', '.join(written)}")
-    return _exit_status(list(results.values()), pending)
+def _print_summary(args, result) -> None:
+    if args.quiet:
+        return
+    m = result.metrics
+    tr, dist = m.tracking, m.disturbance
+    print(f"{m.scenario}: plant {m.plant}, DOBC {'on' if m.dobc else 'off'}, seed {m.seed}, {m.agents} agents, status {m.status}")
+    w = m.transient_s
+    rows = [
+        [f"rms |x - x0| after {w:g} s [m]", _num(tr.rms_after_transient), *[_num(tr.per_axis[a].rms_after_transient) for a in m.axes]],
+        ["max |x - x0| at the end [m]", _num(tr.max_abs_final), *[_num(tr.per_axis[a].max_abs_final) for a in m.axes]],
+        [f"rms |d - dhat| after {w:g} s [m/s]", _num(dist.rms_estimation_error_after_transient),
+         *[_num(dist.per_axis_rms_estimation_error[a]) for a in m.axes]],
+        [f"settling time ({tr.settling_tolerance:g} m) [s]", _num(tr.settling_time, ".2f"), *["" for _ in m.axes]],
+    ]
+    table = _table(["", "all", *m.axes], rows, align="<" + ">" * (1 + len(m.axes)))
+    print("\n".join("  " + line for line in table.splitlines()))
+    print(
+        f"  {m.control_steps} control steps, {m.physics_steps} physics steps, "
+        f"wall {m.wall_time_s:.2f} s ({_num(m.real_time_factor, '.0f')}x real time)"
+    )
+    for event in result.events:
+        if event.kind.value in ("diverged", "interrupted", "error"):
+            print(f"  {event.text} at t = {event.t:.2f} s")
 
 
-def _check(args) -> int:
-    from .check import Progress, check_scenario, format_rows, write_junit
-    from .resources import scenarios_dir
+# -------------------------------------------------------------------- check --
 
-    names = args.scenarios or sorted(p.stem for p in scenarios_dir().glob("*.toml"))
-    scenarios = [load_scenario(name) for name in names]  # every file is validated before any run
-    progress = Progress(len(scenarios))
+
+def _check(args, signals: _Signals) -> int:
+    from .check import check_scenario, format_rows, write_junit
+    from .sim.loop import Interrupted
+    from .resources import bundled_scenario_names
+    from .spec.scenario import load_scenario
+
+    with signals.interruptible():
+        names = args.scenarios or bundled_scenario_names()
+        scenarios = [load_scenario(name) for name in names]  # every file is validated before any run
+    bar = None
+    if not args.quiet and sys.stderr.isatty() and len(scenarios) > 1:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(scenarios), unit="scenario", leave=False, file=sys.stderr)
     rows = []
-    with _signals_interrupt():
-        try:
-            for done, scenario in enumerate(scenarios):
-                progress.show(done, scenario.name)
-                rows.extend(check_scenario(scenario))
-                if "interrupted" in rows[-1].status:
-                    raise Interrupted("SIGINT" if "SIGINT" in rows[-1].status else "SIGTERM")
-        except Interrupted as stop:
-            progress.close()
-            print(f"consensus-mj: check interrupted by {stop.signal_name}", file=sys.stderr)
-            return EXIT_SIGNAL.get(stop.signal_name, 130)
-    progress.close()
+    try:
+        for scenario in scenarios:
+            if bar is not None:
+                bar.set_description(scenario.name)
+            with signals.interruptible():
+                scenario_rows = check_scenario(scenario, should_stop=signals.pending)
+            rows.extend(scenario_rows)
+            if signals.pending():
+                break
+            if bar is not None:
+                bar.update(1)
+    except Interrupted:
+        pass  # signals.pending() names it
+    finally:
+        if bar is not None:
+            bar.close()
+    if signals.pending():
+        _error(f"check interrupted by {signals.pending()} after {len({r.scenario for r in rows})} of {len(scenarios)} scenarios")
+        return EXIT_SIGNAL.get(signals.pending(), 130)
     print(format_rows(rows))
     if args.junit is not None:
         write_junit(args.junit, rows)
-        print(f"wrote {args.junit}")
+        _say(args, f"wrote {args.junit}")
     return 0 if all(row.passed for row in rows) else EXIT_ERROR
-
-
-def run_metrics(setup, result: RunResult) -> dict:
-    """``metrics.json`` content for a run."""
-    s = setup.scenario
-    real_time = result.t[-1] / result.wall_time_s if len(result.t) and result.wall_time_s > 0 else None
-    return _json_safe(
-        {
-            "scenario": s.name,
-            "source": s.source,
-            "plant": result.plant,
-            "dobc": result.dobc,
-            "seed": s.seed,
-            "duration": s.duration,
-            "simulated_time": float(result.t[-1]) if len(result.t) else 0.0,
-            "status": result.status,
-            "transient_s": s.transient,
-            "agents": s.n_agents,
-            "axes": list(s.axes),
-            "gamma": s.gamma,
-            "K": [float(k) for k in s.K],
-            "control_period": s.control_period,
-            "physics_timestep": s.plant.timestep if result.plant == "mujoco" else None,
-            **result.metrics,
-            "wall_time_s": result.wall_time_s,
-            "real_time_factor": real_time,
-            "physics_steps": result.physics_steps,
-            "control_steps": result.control_steps,
-            "events": [{"t": float(t), "text": text} for t, text in result.events],
-        }
-    )
-
-
-def _print_summary(metrics: dict, result: RunResult, out: Path, written: list[str]) -> None:
-    tr, dist = metrics["tracking"], metrics["disturbance"]
-    axes = metrics["axes"]
-
-    def num(value, fmt=".4f") -> str:
-        if value is None:
-            return "-"
-        if fmt == ".4f" and 0 < abs(value) < 1e-3:
-            return format(value, ".2e")
-        return format(value, fmt)
-
-    print(
-        f"{metrics['scenario']}: plant {metrics['plant']}, DOBC {'on' if metrics['dobc'] else 'off'}, "
-        f"seed {metrics['seed']}, {metrics['agents']} agents, status {metrics['status']}"
-    )
-    header = f"  {'':<34}{'all':>9}" + "".join(f"{a:>9}" for a in axes)
-    print(header)
-    w = metrics["transient_s"]
-    rows = [
-        (f"rms |x - x0| after {w:g} s [m]", tr["rms_after_transient"], [tr["per_axis"][a]["rms_after_transient"] for a in axes]),
-        ("max |x - x0| at the end [m]", tr["max_abs_final"], [tr["per_axis"][a]["max_abs_final"] for a in axes]),
-        (f"rms |d - dhat| after {w:g} s [m/s]", dist["rms_estimation_error_after_transient"], [dist["per_axis_rms_estimation_error"][a] for a in axes]),
-    ]
-    for label, total, per_axis in rows:
-        print(f"  {label:<34}{num(total):>9}" + "".join(f"{num(v):>9}" for v in per_axis))
-    print(f"  {'settling time (' + format(tr['settling_tolerance'], 'g') + ' m) [s]':<34}{num(tr['settling_time'], '.2f'):>9}")
-    rtf = metrics["real_time_factor"]
-    print(
-        f"  {metrics['control_steps']} control steps, {metrics['physics_steps']} physics steps, "
-        f"wall {metrics['wall_time_s']:.2f} s ({num(rtf, '.0f')}x real time)"
-    )
-    if written:
-        print(f"  wrote {out}/: {', '.join(written)}")
-    for t, text in result.events:
-        if text.startswith(("diverged", "interrupted", "error")):
-            print(f"  {text} at t = {t:.2f} s")

@@ -8,7 +8,7 @@ from scipy.linalg import expm
 from consensus_mj import load_scenario
 from consensus_mj.control.dobc import consensus_term, control_law, observer_update
 from consensus_mj.model.exosystem import Exosystem, expm_and_integral
-from consensus_mj.sim.loop import run_loop
+from consensus_mj.sim.pipeline import execute, prepare_setup
 from consensus_mj.plants.ideal import IdealPlant
 from consensus_mj.model.topology import random_spanning_graph
 
@@ -151,7 +151,7 @@ def test_sampled_run_converges_to_continuous_solution_at_first_order():
     for h in (0.04, 0.02, 0.01, 0.005):
         s_h = setup.scenario.replace(control_period=h)
         setup_h = type(setup)(s_h, setup.graphs, setup.schedule, setup.initial_positions, setup.reference)
-        result = run_loop(setup_h, IdealPlant(s_h.exosystem, h), dobc=True)
+        result = execute(prepare_setup(setup_h), plant=IdealPlant(s_h.exosystem, h))
         stride = int(round(0.04 / h))
         assert result.t[::stride].shape == t_ref.shape
         gaps.append(np.max(np.abs(result.x[::stride] - x_ref)))

@@ -10,7 +10,7 @@ from scipy.linalg import expm
 
 from consensus_mj import load_scenario, simulate
 from consensus_mj.cli import main
-from consensus_mj.sim.loop import run_loop
+from consensus_mj.sim.pipeline import execute, prepare
 from consensus_mj.resources import models_dir, scenarios_dir
 from consensus_mj.plants.mujoco import MujocoPlant, build_team_xml
 from consensus_mj.spec.scenario import ScenarioError
@@ -50,16 +50,16 @@ def test_unnamed_check_catches_an_unnamed_geom():
 
 @pytest.mark.parametrize("name", BUNDLED)
 def test_bundled_scenario_builds_and_steps_one_second(name):
-    scenario = load_scenario(name).replace(duration=1.0)
-    setup = scenario.realize()
-    plant = MujocoPlant(setup)
+    prepared = prepare(name, duration=1.0)
+    scenario = prepared.scenario
+    plant = MujocoPlant(prepared.setup)
     assert unnamed_elements(plant.model) == []
     assert plant.model.nu == scenario.n_agents * (3 if scenario.plant.robot == "planar" else 2)
-    result = run_loop(setup, plant, dobc=True)
+    result = execute(prepared, plant=plant)
     assert result.status == "ok", result.events
     assert plant.warning() is None and np.all(plant.data.warning.number == 0)
     assert np.all(np.isfinite(plant.data.qpos)) and np.all(np.isfinite(plant.data.qvel))
-    assert plant.physics_steps == 500 and result.control_steps == 100
+    assert plant.physics_steps == 500 and result.metrics.control_steps == 100
     np.testing.assert_allclose(plant.data.time, 1.0, atol=plant.dt / 2)
 
 
@@ -162,8 +162,8 @@ def paper_mujoco_runs():
 
 
 def test_dobc_beats_open_loop_on_mujoco(paper_mujoco_runs):
-    dobc = paper_mujoco_runs["paper-case2-dobc"].metrics["tracking"]["rms_after_transient"]
-    open_ = paper_mujoco_runs["paper-case2-open"].metrics["tracking"]["rms_after_transient"]
+    dobc = paper_mujoco_runs["paper-case2-dobc"].metrics.tracking.rms_after_transient
+    open_ = paper_mujoco_runs["paper-case2-open"].metrics.tracking.rms_after_transient
     assert dobc * 5 <= open_, (dobc, open_)
 
 
@@ -181,8 +181,8 @@ def test_observer_estimates_the_lumped_disturbance_on_mujoco(paper_mujoco_runs):
 def test_swarm_100_runs_and_tracks():
     run = simulate("swarm-100", plant="mujoco")
     assert run.status == "ok" and run.x.shape == (6001, 100, 2)
-    assert run.metrics["tracking"]["rms_after_transient"] < 0.05
-    assert run.metrics["tracking"]["settling_time"] is not None
+    assert run.metrics.tracking.rms_after_transient < 0.05
+    assert run.metrics.tracking.settling_time is not None
 
 
 def test_default_run_is_mujoco_and_writes_model_xml(tmp_path, monkeypatch):

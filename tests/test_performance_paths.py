@@ -1,5 +1,7 @@
 """The fast paths compute exactly what the reference implementations compute."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -18,13 +20,13 @@ def test_compiled_controllers_equal_the_reference(implementation, name, dobc):
                   gamma=scenario.gamma, control_period=scenario.control_period, observer=dobc)
     reference, fast = DOBCController(**params), implementation(**params)
     n, A, steps = scenario.n_agents, scenario.n_axes, 1200  # 12 s: two switches in the paper scenarios
-    reference.reset(n, A)
     x = setup.initial_positions.copy()
-    fast.reset(x, A, steps)
+    reference.reset(x, steps)
+    fast.reset(x, steps)
     modes = setup.modes()
     rng = np.random.default_rng(3)
     for k in range(steps):
-        expected = reference.update(k * scenario.control_period, x, int(modes[k]))
+        expected = reference.step(k * scenario.control_period, x, int(modes[k]))
         z = fast.update(k, x, int(modes[k]))
         for key in ("u", "v", "d_hat"):
             np.testing.assert_allclose(fast.select(z, key), getattr(expected, key), rtol=1e-12, atol=1e-12)
@@ -52,11 +54,11 @@ def test_blockwise_metrics_equal_one_shot_metrics():
         rows = slice(start, start + 333)
         acc.update(run.t[rows], run.x[rows], run.x_ref[rows], run.d[rows], run.d_hat[rows])
     blocked = acc.result()
-    assert blocked["tracking"]["settling_time"] == one_shot["tracking"]["settling_time"]
-    for section, key in [("tracking", "rms_after_transient"), ("tracking", "max_abs_final"), ("disturbance", "rms_estimation_error_after_transient")]:
-        assert blocked[section][key] == pytest.approx(one_shot[section][key], rel=1e-12)
+    assert blocked[0].settling_time == one_shot[0].settling_time
+    for section, key in [(0, "rms_after_transient"), (0, "max_abs_final"), (1, "rms_estimation_error_after_transient")]:
+        assert getattr(blocked[section], key) == pytest.approx(getattr(one_shot[section], key), rel=1e-12)
     # The loop's own metrics are the same computation.
-    assert run.metrics["tracking"]["rms_after_transient"] == pytest.approx(one_shot["tracking"]["rms_after_transient"], rel=1e-12)
+    assert run.metrics.tracking.rms_after_transient == pytest.approx(one_shot[0].rms_after_transient, rel=1e-12)
 
 
 def test_settling_time_across_a_block_boundary():
@@ -76,7 +78,11 @@ def test_recording_rate_stores_fewer_samples_with_full_rate_metrics():
     np.testing.assert_array_equal(sparse.t, full.t[::10])
     for key in ("x", "u", "v", "d", "d_hat"):
         np.testing.assert_array_equal(getattr(sparse, key), getattr(full, key)[::10])
-    assert sparse.metrics == full.metrics
+    assert _without_wall_time(sparse.metrics) == _without_wall_time(full.metrics)
+
+
+def _without_wall_time(metrics):
+    return dataclasses.replace(metrics, wall_time_s=0.0, real_time_factor=None)
 
 
 def test_recording_rate_must_divide_the_control_rate():

@@ -1,5 +1,6 @@
 """Extreme but valid inputs, output faults, atomic files, determinism."""
 
+import dataclasses
 import errno
 import json
 import subprocess
@@ -65,11 +66,11 @@ def test_full_disk_while_writing_is_one_line_and_leaves_no_partial_file(tmp_path
 
     monkeypatch.setattr(outputs.os, "fsync", full)
     out = tmp_path / "out"
-    assert main(["run", "--plant", "ideal", "--duration", "1", "--no-record", "--out", str(out)]) == 2
+    assert main(["run", "--plant", "ideal", "--duration", "1", "--no-record", "--out", str(out)]) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "No space left on device" in err
-    assert not (out / "trajectory.npz").exists() and not (out / "metrics.json").exists()
-    assert not list(out.glob(".*"))  # no temporary file left behind
+    assert err.count("\n") == 1 and "No space left on device" in err and f"{out}/trajectory.npz" in err
+    assert not out.exists()  # nothing was complete: no directory
+    assert [p.name for p in tmp_path.iterdir()] == [".out.lock"]  # no temporary file or directory left behind
     monkeypatch.setattr(outputs.os, "fsync", real_fsync)
 
 
@@ -105,11 +106,12 @@ def test_same_scenario_and_seed_are_bit_identical_on_the_ideal_plant(name):
     second = simulate(scenario, plant="ideal")
     for key, value in first.arrays().items():
         assert value.tobytes() == second.arrays()[key].tobytes(), key
-    assert first.metrics == second.metrics
+    strip = lambda m: dataclasses.replace(m, wall_time_s=0.0, real_time_factor=None)  # noqa: E731
+    assert strip(first.metrics) == strip(second.metrics)
 
 
 def _strip_wall_time(metrics: dict) -> dict:
-    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "real_time_factor")}
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "real_time_factor", "provenance")}
 
 
 def test_default_scenario_is_bit_identical_on_mujoco_through_the_cli(tmp_path):

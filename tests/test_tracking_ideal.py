@@ -57,33 +57,33 @@ def test_dobc_rms_is_below_the_derived_bound(runs):
     setup = load_scenario("paper-case2-dobc").realize()
     bound = envelope_bound(setup)
     assert 0.01 < bound < 0.05  # about 0.036 for the bundled seed
-    rms = runs["paper-case2-dobc"].metrics["tracking"]["rms_after_transient"]
+    rms = runs["paper-case2-dobc"].metrics.tracking.rms_after_transient
     assert rms < bound
     assert runs["paper-case2-dobc"].status == "ok"
 
 
 def test_open_loop_does_not_reject_the_disturbance(runs):
     setup = load_scenario("paper-case2-open").realize()
-    rms_open = runs["paper-case2-open"].metrics["tracking"]["rms_after_transient"]
+    rms_open = runs["paper-case2-open"].metrics.tracking.rms_after_transient
     # d = 0.5 sin(2t + 1) on x and 0.5 cos(2t + 1) on y: the same amplitude.
     expected = forced_response_rms(setup, omega=2.0, amplitude=0.5)
     assert rms_open == pytest.approx(expected, rel=0.03)
     assert rms_open > 5 * envelope_bound(load_scenario("paper-case2-dobc").realize())
-    assert rms_open > 5 * runs["paper-case2-dobc"].metrics["tracking"]["rms_after_transient"]
+    assert rms_open > 5 * runs["paper-case2-dobc"].metrics.tracking.rms_after_transient
 
 
 def test_observer_estimates_the_disturbance(runs):
-    dobc = runs["paper-case2-dobc"].metrics["disturbance"]
-    assert dobc["rms_estimation_error_after_transient"] < 1e-3 * dobc["rms_disturbance_after_transient"]
+    dobc = runs["paper-case2-dobc"].metrics.disturbance
+    assert dobc.rms_estimation_error_after_transient < 1e-3 * dobc.rms_disturbance_after_transient
     # Without the observer the estimate is zero: the error is the disturbance itself.
-    open_ = runs["paper-case2-open"].metrics["disturbance"]
-    assert open_["rms_estimation_error_after_transient"] == pytest.approx(0.5 / np.sqrt(2), rel=1e-3)
+    open_ = runs["paper-case2-open"].metrics.disturbance
+    assert open_.rms_estimation_error_after_transient == pytest.approx(0.5 / np.sqrt(2), rel=1e-3)
 
 
 def test_case1_without_disturbance_tracks(runs):
     case1 = runs["paper-case1"]
     assert np.all(case1.d == 0.0)
-    assert case1.metrics["tracking"]["rms_after_transient"] < envelope_bound(load_scenario("paper-case1").realize())
+    assert case1.metrics.tracking.rms_after_transient < envelope_bound(load_scenario("paper-case1").realize())
 
 
 def test_arrays_have_the_documented_shapes(runs):

@@ -34,6 +34,7 @@ import scipy.sparse as sp
 from ..model.exosystem import Exosystem, expm_and_integral
 from ..model.reference import Reference
 from ..model.topology import Graph
+from .protocol import OUTPUT_NAMES
 
 __all__ = [
     "consensus_term",
@@ -211,16 +212,37 @@ class DOBCController:
         self.h = float(control_period)
         self.observer = bool(observer)
         self._transition, self._input_gain = discrete_observer(exosystem, self.K, self.h)
-        self._state: tuple | None = None
 
-    def reset(self, n_agents: int, n_axes: int) -> None:
-        """Zero initial estimates: ``v_i(0) = 0`` and ``xihat_i(0) = 0``."""
+    def reset(self, x0: np.ndarray, n_steps: int) -> None:
+        """Zero initial estimates: ``v_i(0) = 0`` and ``xihat_i(0) = 0``; ``x0`` is (n, A)."""
+        n_agents, n_axes = np.shape(x0)
         m = self.exosystem.order
         self.v = np.zeros((n_agents, n_axes))
         self.xi_hat = np.zeros((n_agents, n_axes, m))
-        self._state = None
+        self._state: tuple | None = None
+        self._block = np.zeros((len(OUTPUT_NAMES), n_agents, n_axes))
 
-    def update(self, t: float, x: np.ndarray, mode: int) -> ControllerOutput:
+    @property
+    def output_shape(self) -> tuple[int, int, int]:
+        """``(4, n, A)``: x, v, u, d_hat stacked (OUTPUT_NAMES order)."""
+        return self._block.shape
+
+    @property
+    def u(self) -> np.ndarray:
+        """Command of the last update, (n, A)."""
+        return self._block[OUTPUT_NAMES.index("u")]
+
+    def select(self, blocks: np.ndarray, name: str) -> np.ndarray:
+        """``name`` of blocks ``(..., 4, n, A)`` -> ``(..., n, A)``."""
+        return blocks[..., OUTPUT_NAMES.index(name), :, :]
+
+    def update(self, k: int, x: np.ndarray, mode: int) -> np.ndarray:
+        """Take the sample ``x(t_k)``, ``t_k = k h``, and return the output block (see :meth:`step`)."""
+        out = self.step(k * self.h, x, mode)
+        self._block[:] = (x, out.v, out.u, out.d_hat)
+        return self._block
+
+    def step(self, t: float, x: np.ndarray, mode: int) -> ControllerOutput:
         """Take the sample ``x(t)`` and return the command to hold until ``t + h``.
 
         Parameters
@@ -327,8 +349,8 @@ class SampledDOBC(_LinearDOBC):
             G = sp.vstack([V, Xi, Xk, U, D], format="csr")
             self._maps.append(G.toarray() if n <= self.DENSE_MAX_AGENTS else G)
 
-    def reset(self, x0: np.ndarray, n_axes: int, n_steps: int) -> None:
-        """Zero estimates (``v_i(0) = 0``, ``xihat_i(0) = 0``) for a run of ``n_steps`` holds.
+    def reset(self, x0: np.ndarray, n_steps: int) -> None:
+        """Zero estimates (``v_i(0) = 0``, ``xihat_i(0) = 0``) for a run of ``n_steps`` holds from ``x0`` (n, A).
 
         Rows of ``Z``: v ``[0, n)``, xihat ``[n, n + nm)``, x ``[n + nm, 2n + nm)``,
         u ``[2n + nm, 3n + nm)``, dhat ``[3n + nm, 4n + nm)``; ``Y`` has the
@@ -337,6 +359,7 @@ class SampledDOBC(_LinearDOBC):
         Two buffers alternate as ``Y`` and ``Z``, so the state is never copied.
         """
         n, nm = self.n, self.n * self.m
+        n_axes = np.shape(x0)[1]
         self._buffers = [np.zeros((self.rows_in, n_axes)), np.zeros((self.rows_in, n_axes))]
         self._current = 0
         # x_{-1} = x_0 and u_{-1} = 0 with zero estimates make step 0 law (26) at zero state.
@@ -427,9 +450,10 @@ class StructuredDOBC(_LinearDOBC):
         ]
         self._pinning = [g_.pinning[:, None] for g_ in self.graphs]
 
-    def reset(self, x0: np.ndarray, n_axes: int, n_steps: int) -> None:
-        """Zero estimates (``v_i(0) = 0``, ``xihat_i(0) = 0``) for a run of ``n_steps`` holds."""
+    def reset(self, x0: np.ndarray, n_steps: int) -> None:
+        """Zero estimates (``v_i(0) = 0``, ``xihat_i(0) = 0``) for a run of ``n_steps`` holds from ``x0`` (n, A)."""
         n, q = self.n, self.q
+        n_axes = np.shape(x0)[1]
         self.n_axes = n_axes
         self._in = np.zeros((n * n_axes, q + 2))
         self._out = np.zeros((n * n_axes, q + 1))
@@ -464,12 +488,16 @@ class StructuredDOBC(_LinearDOBC):
         return self._out
 
 
-def make_controller(**parameters) -> "SampledDOBC | StructuredDOBC":
-    """The fastest exact implementation for the team size (same math, see the tests).
+def make_controller(*, readable: bool = False, **parameters) -> "DOBCController | SampledDOBC | StructuredDOBC":
+    """A controller for the loop (see :class:`~consensus_mj.control.protocol.Controller`).
 
-    Small teams: one dense map per mode (:class:`SampledDOBC`); larger ones:
-    the per-agent structured form (:class:`StructuredDOBC`). Parameters are
-    those of :class:`DOBCController`.
+    By default the fastest exact implementation for the team size (same
+    math, see the tests): one dense map per mode for small teams
+    (:class:`SampledDOBC`), the per-agent structured form for larger ones
+    (:class:`StructuredDOBC`). ``readable=True`` gives the reference
+    :class:`DOBCController`. Parameters are those of :class:`DOBCController`.
     """
+    if readable:
+        return DOBCController(**parameters)
     n = parameters["graphs"][0].n_agents
     return SampledDOBC(**parameters) if n <= SampledDOBC.DENSE_MAX_AGENTS else StructuredDOBC(**parameters)

@@ -39,7 +39,7 @@ def _load(run_dir: Path) -> list[tuple[str, dict, dict]]:
     return runs
 
 
-def plot_run_dir(run_dir: Path, out: Path | None = None) -> int:
+def plot_run_dir(run_dir: Path, out: Path | None = None, *, quiet: bool = False) -> int:
     """Write ``positions_*.png``, ``disturbance_*.png`` and ``error_*.png``; return 0."""
     try:
         import matplotlib
@@ -104,7 +104,8 @@ def plot_run_dir(run_dir: Path, out: Path | None = None) -> int:
         ax.legend(fontsize=8)
         written.append(_save(fig, out / f"error_{label}.png"))
         plt.close("all")
-    print(f"wrote {out}/: {', '.join(p.name for p in written)}")
+    if not quiet:
+        print(f"wrote {out}/: {', '.join(p.name for p in written)}")
     return 0
 
 

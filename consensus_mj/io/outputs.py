@@ -1,4 +1,4 @@
-"""Run directories and atomic output files (temporary file, then rename)."""
+"""Atomic output files (temporary file, then rename)."""
 
 from __future__ import annotations
 
@@ -10,27 +10,11 @@ from typing import Callable, IO
 
 import numpy as np
 
-__all__ = ["OutputError", "prepare_run_dir", "write_atomic", "write_json", "write_npz"]
+__all__ = ["OutputError", "write_atomic", "write_bytes", "write_json", "write_npz", "write_text"]
 
 
 class OutputError(Exception):
     """The run directory cannot be used or a file cannot be written."""
-
-
-def prepare_run_dir(path: Path, *, force: bool) -> Path:
-    """Create ``path`` (parents too); refuse an existing one unless ``force``."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise OutputError(f"{path}: output directory exists (pass --force to overwrite, or --out DIR)")
-    if path.exists() and not path.is_dir():
-        raise OutputError(f"{path}: exists and is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise OutputError(f"{path}: cannot create output directory ({error.strerror or error})") from None
-    if not os.access(path, os.W_OK):
-        raise OutputError(f"{path}: output directory is not writable")
-    return path
 
 
 def _umask() -> int:
@@ -75,3 +59,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 def write_text(path: Path, text: str) -> None:
     write_atomic(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    write_atomic(path, lambda f: f.write(data))

@@ -23,7 +23,6 @@ Entity layout under a run's root (``""`` for one run, ``dobc/`` and
 
 from __future__ import annotations
 
-import os
 import socket
 import urllib.parse
 import uuid
@@ -33,7 +32,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .outputs import write_bytes
 from ..colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
+from ..sim.events import EventKind
+from ..sim.pipeline import Prepared
+from ..sim.results import RunResult
 
 __all__ = ["write_recording", "WORLD_RATE_HZ", "CHUNK_ROWS"]
 
@@ -158,22 +161,24 @@ def _graph(log: _Logger, setup, result) -> None:
     )
 
 
+_LEVELS = {
+    EventKind.DIVERGED: "ERROR",
+    EventKind.ERROR: "ERROR",
+    EventKind.INTERRUPTED: "WARN",
+    EventKind.WARNING: "WARN",
+    EventKind.UNPROVEN: "WARN",
+}
+
+
 def _events(log: _Logger, result) -> None:
     if not result.events:
         return
-    levels = []
-    for _, text in result.events:
-        if text.startswith(("diverged", "error")):
-            levels.append(rr.TextLogLevel.ERROR)
-        elif text.startswith(("interrupted", "MuJoCo", "refused")):
-            levels.append(rr.TextLogLevel.WARN)
-        else:
-            levels.append(rr.TextLogLevel.INFO)
-    times = np.array([t for t, _ in result.events], dtype=float)
+    levels = [getattr(rr.TextLogLevel, _LEVELS.get(event.kind, "INFO")) for event in result.events]
+    times = np.array([event.t for event in result.events], dtype=float)
     log.rec.send_columns(
         log.path("events"),
         indexes=[rr.TimeColumn("sim_time", duration=times)],
-        columns=rr.TextLog.columns(text=[text for _, text in result.events], level=levels),
+        columns=rr.TextLog.columns(text=[event.text for event in result.events], level=levels),
     )
 
 
@@ -284,9 +289,10 @@ def _plots(log: _Logger, setup, result) -> None:
         )
 
 
-def _summary_markdown(setup, result, report: dict, metrics: dict, title: str) -> str:
+def _summary_markdown(setup, result, report: dict, title: str) -> str:
     s = setup.scenario
-    tr, dist = metrics["tracking"], metrics["disturbance"]
+    metrics = result.metrics
+    tr, dist = metrics.tracking, metrics.disturbance
 
     def fmt(value, spec=".4g"):
         return "—" if value is None else format(value, spec)
@@ -297,22 +303,22 @@ def _summary_markdown(setup, result, report: dict, metrics: dict, title: str) ->
         "",
         s.description,
         "",
-        f"**Status:** {metrics['status']} · plant **{metrics['plant']}** · DOBC **{'on' if metrics['dobc'] else 'off'}** · seed {s.seed} · {s.n_agents} agents · axes {', '.join(s.axes)}",
+        f"**Status:** {metrics.status} · plant **{metrics.plant}** · DOBC **{'on' if metrics.dobc else 'off'}** · seed {s.seed} · {s.n_agents} agents · axes {', '.join(s.axes)}",
         "",
         "## Result",
         "",
         "| quantity | value |",
         "| --- | --- |",
-        f"| rms x - x0 after {metrics['transient_s']:g} s | {fmt(tr['rms_after_transient'])} m |",
-        f"| max x - x0 at the end | {fmt(tr['max_abs_final'])} m |",
-        f"| settling time ({tr['settling_tolerance']:g} m) | {fmt(tr['settling_time'], '.2f')} s |",
-        f"| rms d - d_hat after {metrics['transient_s']:g} s | {fmt(dist['rms_estimation_error_after_transient'])} m/s |",
+        f"| rms x - x0 after {metrics.transient_s:g} s | {fmt(tr.rms_after_transient)} m |",
+        f"| max x - x0 at the end | {fmt(tr.max_abs_final)} m |",
+        f"| settling time ({tr.settling_tolerance:g} m) | {fmt(tr.settling_time, '.2f')} s |",
+        f"| rms d - d_hat after {metrics.transient_s:g} s | {fmt(dist.rms_estimation_error_after_transient)} m/s |",
         "",
         "## Gains and conditions",
         "",
         f"- gamma = {s.gamma:g}; Theorem 4 bound (10), exact: **{fmt(None if bound == float('inf') else bound)}**; "
         f"the paper's quoted form min Re/Im^2: {fmt(None if report['theorem4_bound_paper_form'] == float('inf') else report['theorem4_bound_paper_form'])}",
-        f"- control period {s.control_period:g} s" + (f", physics step {s.plant.timestep:g} s, kv {s.plant.kv:g} N s/m, mass {s.plant.mass:g} kg ({s.plant.robot})" if metrics["plant"] == "mujoco" else ""),
+        f"- control period {s.control_period:g} s" + (f", physics step {s.plant.timestep:g} s, kv {s.plant.kv:g} N s/m, mass {s.plant.mass:g} kg ({s.plant.robot})" if metrics.plant == "mujoco" else ""),
         f"- W = {np.asarray(s.W).tolist()}, C = {np.asarray(s.C).tolist()}, K = {np.asarray(s.K).tolist()}",
     ]
     obs = report["observer"]
@@ -332,10 +338,10 @@ def _summary_markdown(setup, result, report: dict, metrics: dict, title: str) ->
     return "\n".join(lines)
 
 
-def log_run(rec: rr.RecordingStream, root: str, setup, result, *, report: dict, metrics: dict, title: str) -> None:
+def log_run(rec: rr.RecordingStream, root: str, setup, result: RunResult, *, report: dict, title: str) -> None:
     """Log one run under ``root`` (``""`` or ``"name/"``)."""
     log = _Logger(rec, root, result.t)
-    rec.log(log.path("summary"), rr.TextDocument(_summary_markdown(setup, result, report, metrics, title), media_type=rr.MediaType.MARKDOWN), static=True)
+    rec.log(log.path("summary"), rr.TextDocument(_summary_markdown(setup, result, report, title), media_type=rr.MediaType.MARKDOWN), static=True)
     _events(log, result)
     _graph(log, setup, result)
     if len(result.t):
@@ -398,17 +404,19 @@ def viewer_reachable(url: str, *, timeout: float = 1.0) -> bool:
         return False
 
 
-def _stream(rec: rr.RecordingStream, runs: list) -> None:
-    rec.send_recording_name(" vs ".join(name for _, name, *_ in runs))
-    for root, name, setup, result, report, metrics in runs:
-        log_run(rec, root, setup, result, report=report, metrics=metrics, title=f"{setup.scenario.name}: {name}")
+def _stream(rec: rr.RecordingStream, prepared: Prepared, runs: list[tuple[str, str, RunResult]], *, disconnect: bool = True) -> None:
+    rec.send_recording_name(" vs ".join(name for _, name, _ in runs))
+    for root, name, result in runs:
+        log_run(rec, root, prepared.setup, result, report=prepared.proof.report, title=f"{prepared.scenario.name}: {name}")
     rec.flush()
-    rec.disconnect()  # a file gets its footer here
+    if disconnect:
+        rec.disconnect()
 
 
 def write_recording(
     path: Path | None,
-    runs: list[tuple[str, str, object, object, dict, dict]],
+    prepared: Prepared,
+    runs: list[tuple[str, str, RunResult]],
     *,
     application_id: str = "consensus_mj",
     recording_id: str | None = None,
@@ -422,9 +430,13 @@ def write_recording(
     Parameters
     ----------
     path : Path or None
-        Output file; written to a temporary file, then renamed, so a crash
-        never leaves a half-written recording. None: no file.
-    runs : list of (root, name, setup, result, report, metrics)
+        Output file; the recording is built in memory and written to a
+        temporary file, then renamed, so a crash never leaves a half-written
+        recording and a write error is an OutputError. None: no file.
+    prepared : Prepared
+        The scenario, set-up and proof the runs share.
+    runs : list of (root, display name, result)
+        ``("", name, result)`` for one run; ``("dobc/", ...), ("open/", ...)`` for a comparison.
     connect : str or None
         gRPC URL of a running viewer (``rerun+http://127.0.0.1:9876/proxy``).
 
@@ -434,25 +446,24 @@ def write_recording(
         Warnings (an unreachable viewer).
     """
     recording_id = recording_id or str(uuid.uuid4())
-    axes = runs[0][2].scenario.axes
-    blueprint = build_blueprint([(root, name) for root, name, *_ in runs], axes)
+    blueprint = build_blueprint([(root, name) for root, name, _ in runs], prepared.scenario.axes)
     warnings = []
     if path is not None:
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            rec = rr.RecordingStream(application_id, recording_id=recording_id)
-            rec.set_sinks(rr.FileSink(str(tmp)), default_blueprint=blueprint)
-            _stream(rec, runs)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        # Into memory, then one atomic write of ours: a full disk or an I/O
+        # error is then an OutputError naming the file, never a writer thread
+        # that blocks (rerun's FileSink waits forever on ENOSPC).
+        rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        memory = rec.memory_recording()
+        rec.send_blueprint(blueprint, make_active=True, make_default=True)
+        _stream(rec, prepared, runs, disconnect=False)
+        data = memory.drain_as_bytes()
+        rec.disconnect()
+        write_bytes(Path(path), data)
     if connect is not None:
         if viewer_reachable(connect):
             rec = rr.RecordingStream(application_id, recording_id=recording_id)
             rec.set_sinks(rr.GrpcSink(connect), default_blueprint=blueprint)
-            _stream(rec, runs)
+            _stream(rec, prepared, runs)
         else:
             warnings.append(f"no rerun viewer at {connect} (start one with `rerun`); nothing streamed")
     return warnings

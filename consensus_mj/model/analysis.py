@@ -1,12 +1,15 @@
 """Stability conditions of the paper: Lemma 2, Theorem 4, Lemma 7, Theta.
 
-Plain numpy/scipy. Eigenvalues of ``L_bar`` are computed densely (n up to a
-few thousand is fine for an analysis).
+Plain numpy/scipy. Eigenvalues of ``L_bar`` are computed densely per
+connected component (n up to a few thousand is fine for an analysis).
 """
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
+from scipy.sparse import csgraph
 from scipy.signal import place_poles
 
 from .exosystem import obsv
@@ -32,17 +35,45 @@ __all__ = [
 _IMAG_TOL = 1e-9
 
 
+# Eigenvalues by graph content, so that every realization of the same graph
+# (a rerun, the open-loop twin of a comparison, a sweep) reuses them.
+_EIG_CACHE: dict[bytes, np.ndarray] = {}
+_EIG_CACHE_SIZE = 256
+
+
+def _graph_key(graph: Graph) -> bytes:
+    parts = [np.int64(graph.n_agents).tobytes()]
+    parts += [np.ascontiguousarray(a).tobytes() for a in (graph.receivers, graph.senders, graph.weights, graph.pinning)]
+    return hashlib.sha256(b"|".join(parts)).digest()
+
+
 def pinned_laplacian_eigenvalues(graph: Graph) -> np.ndarray:
     """Eigenvalues of ``L_bar = L + B``, sorted by real then imaginary part.
 
-    Computed once per graph (dense, O(n^3)) and cached on it.
+    Dense per weakly connected component of the graph (a block-diagonal
+    ``L_bar``, e.g. many teams side by side, costs the sum of its blocks, not
+    the cube of its size); cached on the graph and by its content.
     """
-    if "eig" not in graph._cache:
-        eig = np.linalg.eigvals(graph.pinned_laplacian.toarray())
+    if "eig" in graph._cache:
+        return graph._cache["eig"]
+    key = _graph_key(graph)
+    eig = _EIG_CACHE.get(key)
+    if eig is None:
+        Lbar = graph.pinned_laplacian
+        count, labels = csgraph.connected_components(Lbar, directed=True, connection="weak")
+        if count == 1:
+            eig = np.linalg.eigvals(Lbar.toarray())
+        else:
+            eig = np.concatenate(
+                [np.linalg.eigvals(Lbar[members][:, members].toarray()) for members in (np.flatnonzero(labels == c) for c in range(count))]
+            )
         eig = eig[np.lexsort((eig.imag, eig.real))]
         eig.setflags(write=False)
-        graph._cache["eig"] = eig
-    return graph._cache["eig"]
+        if len(_EIG_CACHE) >= _EIG_CACHE_SIZE:
+            _EIG_CACHE.pop(next(iter(_EIG_CACHE)))
+        _EIG_CACHE[key] = eig
+    graph._cache["eig"] = eig
+    return eig
 
 
 def theorem4_bound(eigenvalues: np.ndarray) -> float:

@@ -66,6 +66,10 @@ class IdealPlant:
         self._xi = self._xi @ self._transition.T
         self.physics_steps += 1
 
+    def headings(self) -> None:
+        """Point agents have no heading."""
+        return None
+
     def warning(self) -> str | None:
         """The exact plant has no solver warnings."""
         return None

@@ -30,18 +30,16 @@ from ..colors import LEADER_COLOR, agent_colors
 from ..model.exosystem import expm_and_integral
 from ..resources import models_dir
 from ..spec.scenario import ScenarioError
-from ..spec.setup import Setup
+from ..spec.setup import MUJOCO_AXES as SLIDE_AXES, Setup, physics_substeps
 
 __all__ = ["build_team_xml", "MujocoPlant", "ROBOT_FILES"]
 
 ROBOT_FILES = {"point_mass": "point_mass_robot.xml", "planar": "planar_robot.xml"}
-SLIDE_AXES = ("x", "y")
 # Force limit of the translation servo, as a speed: kv * 25 m/s (above any
 # command of the bundled scenarios; a saturating servo breaks the theory).
 FORCE_LIMIT_SPEED = 25.0
 # Below this commanded speed [m/s] the planar robots keep their heading.
 HEADING_MIN_SPEED = 0.05
-MAX_ROBOTS = 2000
 
 
 def _num(value: float) -> str:
@@ -228,7 +226,7 @@ class _regular_view:
 
 
 class MujocoPlant:
-    """MuJoCo team behind the plant interface of :mod:`consensus_mj.loop`.
+    """MuJoCo team behind :class:`~consensus_mj.plants.base.Plant`.
 
     Parameters
     ----------
@@ -239,8 +237,9 @@ class MujocoPlant:
     Raises
     ------
     ScenarioError
-        The control period is not an integer multiple of the timestep, or an
-        axis is not x or y.
+        The control period is not an integer multiple of the timestep, an
+        axis is not x or y (:func:`~consensus_mj.spec.setup.physics_substeps`),
+        or the robot model is unusable.
     """
 
     kind = "mujoco"
@@ -248,15 +247,7 @@ class MujocoPlant:
     def __init__(self, setup: Setup) -> None:
         s = setup.scenario
         config = s.plant
-        if any(axis not in SLIDE_AXES for axis in s.axes):
-            raise ScenarioError(f"{s.source}: axes: the MuJoCo robots move in x and y, got {list(s.axes)}")
-        ratio = s.control_period / config.timestep
-        substeps = int(round(ratio))
-        if substeps < 1 or abs(ratio - substeps) > 1e-9 * ratio:
-            raise ScenarioError(
-                f"{s.source}: controller.control_period: expected an integer multiple of plant.timestep = "
-                f"{config.timestep} s, got {s.control_period} s (ratio {ratio:.6g})"
-            )
+        substeps = physics_substeps(s)
         self.n_agents, self.n_axes = s.n_agents, s.n_axes
         self.axis_columns = [SLIDE_AXES.index(a) for a in s.axes]
         origin = np.zeros((s.n_agents, 2))
@@ -266,8 +257,6 @@ class MujocoPlant:
         path[:, self.axis_columns] = setup.reference.position(t_ref)
         frame = (np.minimum(origin.min(axis=0), path.min(axis=0)), np.maximum(origin.max(axis=0), path.max(axis=0)))
         leader = path[0]
-        if s.n_agents > MAX_ROBOTS:
-            raise ScenarioError(f"{s.source}: agents: the MuJoCo team is limited to {MAX_ROBOTS} robots, got {s.n_agents}")
         try:
             self.model_xml = build_team_xml(
                 robot=config.robot,

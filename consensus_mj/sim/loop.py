@@ -1,37 +1,38 @@
 """The one simulation loop: sample, control, hold, record.
 
-It joins a plant (``ideal`` or ``mujoco``, same small interface) with the
-sampled-data DOBC. The controller never sees the plant's disturbance; the
-loop reads it only to record it.
-
-Plant interface::
-
-    reset(positions (n, A), xi0 (n, A, m)); positions() -> (n, A);
-    disturbance() -> (n, A); advance(u (n, A)); warning() -> str | None
-    (called every 50 ms of simulated time);
-    physics_steps: int; kind: str
-    optional: headings() -> (n,) yaw [rad] or None
-    Returned arrays may be views, valid until the next advance: the loop copies them.
+It joins a :class:`~consensus_mj.plants.base.Plant` with a sampled-data
+:class:`~consensus_mj.control.protocol.Controller`. The controller never
+sees the plant's disturbance; the loop reads it only to record it. The loop
+itself only sequences three small parts: :class:`SampleBuffer` (full-rate
+samples of one block, then metrics and decimated storage),
+:class:`DivergenceGuard` (the tracking-error and finiteness check) and the
+plant's own warning check.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.dobc import make_controller
+from ..control.protocol import Controller
+from ..plants.base import Plant
+from .events import Event, EventKind
 from .metrics import MetricsAccumulator
-from ..spec.setup import Setup
 
-__all__ = ["RunResult", "run_loop", "Interrupted", "ARRAY_KEYS"]
+__all__ = ["Interrupted", "LoopOutput", "SampleBuffer", "DivergenceGuard", "run_loop", "BLOCK_SAMPLES"]
 
-ARRAY_KEYS = ("t", "x", "x_ref", "v", "u", "d", "d_hat", "mode")
+BLOCK_SAMPLES = 512  # samples buffered at full rate before metrics and decimation
+CHECK_INTERVAL_S = 0.05  # divergence and solver warnings are checked this often
 
 
-class Interrupted(Exception):
-    """Raised (by a signal handler) to stop a run and keep what it has."""
+class Interrupted(BaseException):
+    """A signal stopped the work (raised outside the loop only: the loop polls ``should_stop``).
+
+    A BaseException, like KeyboardInterrupt, so that no ``except Exception`` swallows it.
+    """
 
     def __init__(self, signal_name: str = "SIGINT") -> None:
         super().__init__(signal_name)
@@ -39,219 +40,211 @@ class Interrupted(Exception):
 
 
 @dataclass
-class RunResult:
-    """Arrays recorded at the control samples, plus run facts.
+class LoopOutput:
+    """What :func:`run_loop` returns: stored arrays, metrics and how the run ended."""
 
-    Attributes
-    ----------
-    t : (T,)  sample times [s]
-    x : (T, n, A)  positions [m];  x_ref : (T, A) reference [m]
-    v : (T, n, A)  leader-velocity estimates [m/s]
-    u : (T, n, A)  commands held from each sample [m/s]
-    d, d_hat : (T, n, A)  true and estimated disturbance [m/s]
-    mode : (T,)  topology mode index
-    status : "ok", "diverged", "interrupted" or "error" (an exception in the loop)
-    events : list of (time, text)
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    x_ref: np.ndarray
-    v: np.ndarray
-    u: np.ndarray
-    d: np.ndarray
-    d_hat: np.ndarray
-    mode: np.ndarray
+    index: np.ndarray  # (T,) control-sample index of each stored row
+    arrays: dict[str, np.ndarray]  # "x", "v", "u", "d_hat", "d" (T, n, A); "heading" (T, n) if any
+    metrics: MetricsAccumulator
     status: str
-    physics_steps: int
-    control_steps: int
+    events: list[Event]
+    interrupted_by: str | None
+    samples: int  # control samples completely taken
     wall_time_s: float
-    plant: str
-    dobc: bool
-    events: list = field(default_factory=list)
-    metrics: dict = field(default_factory=dict)
-    interrupted_by: str | None = None
-    heading: np.ndarray | None = None
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The recorded arrays by name (``heading (T, n)`` too for planar robots)."""
-        arrays = {key: getattr(self, key) for key in ARRAY_KEYS}
-        if self.heading is not None:
-            arrays["heading"] = self.heading
-        return arrays
 
 
-BLOCK_SAMPLES = 512  # samples buffered at full rate before metrics and decimation
-
-
-def run_loop(setup: Setup, plant, *, dobc: bool, notes: tuple[str, ...] = ()) -> RunResult:
-    """Run ``setup`` on ``plant`` with the DOBC (or law (7) alone).
-
-    Every control sample goes through the metrics; the arrays keep every
-    ``recording.rate``-th sample (and the last one). Divergence is checked
-    every 50 ms of simulated time on the buffered samples; the run is cut at
-    the first sample beyond ``metrics.divergence_limit`` or not finite.
+class SampleBuffer:
+    """Full-rate samples of one block; :meth:`flush` feeds the metrics and keeps every ``stride``-th.
 
     Parameters
     ----------
-    setup : Setup
-        Realized scenario.
-    plant : object
-        Implements the plant interface of this module.
-    dobc : bool
-        Use the disturbance observer (law (26)); False gives law (7).
-    notes : tuple of str
-        Extra events at t = 0 (e.g. that unproven gains were allowed).
+    controller : Controller
+        Gives the output-block shape and :meth:`~Controller.select`.
+    n_samples : int
+        Samples of the whole run (``n_steps + 1``).
+    stride : int
+        Keep every ``stride``-th sample (and the last one of the run).
+    """
+
+    def __init__(self, controller: Controller, *, n_agents: int, n_axes: int, n_samples: int, stride: int,
+                 headings: bool, metrics: MetricsAccumulator, t: np.ndarray, x_ref: np.ndarray) -> None:
+        self.select, self.stride, self.metrics, self.t, self.x_ref = controller.select, stride, metrics, t, x_ref
+        rows = min(BLOCK_SAMPLES, n_samples)
+        self.block = np.zeros((rows,) + tuple(controller.output_shape))
+        self.d = np.zeros((rows, n_agents, n_axes))
+        self.heading = np.zeros((rows, n_agents)) if headings else None
+        capacity = (n_samples - 1) // stride + 2  # every stride-th sample, plus the last one
+        self.stored = {key: np.zeros((capacity, n_agents, n_axes)) for key in ("x", "v", "u", "d_hat", "d")}
+        if headings:
+            self.stored["heading"] = np.zeros((capacity, n_agents))
+        self.index = np.zeros(capacity, dtype=np.int64)
+        self.count = 0  # stored rows
+        self.start = 0  # sample index of buffer row 0
+        self.rows = rows
+
+    def flush(self, count: int, *, final: bool = False) -> None:
+        """Metrics over buffer rows ``[0, count)``, then store the kept ones and start a new block."""
+        start = self.start
+        span = slice(start, start + count)
+        blocks = self.block[:count]
+        self.metrics.update(self.t[span], self.select(blocks, "x"), self.x_ref[span], self.d[:count], self.select(blocks, "d_hat"))
+        chosen = np.arange(start, start + count)
+        chosen = chosen[chosen % self.stride == 0]
+        if final and count and (start + count - 1) % self.stride:
+            chosen = np.append(chosen, start + count - 1)  # the last sample of a run is always kept
+        at = slice(self.count, self.count + len(chosen))
+        self.index[at] = chosen
+        rows = chosen - start
+        for key in ("x", "v", "u", "d_hat"):
+            self.stored[key][at] = self.select(self.block[rows], key)
+        self.stored["d"][at] = self.d[rows]
+        if self.heading is not None:
+            self.stored["heading"][at] = self.heading[rows]
+        self.count += len(chosen)
+        self.start += count
+
+    def result(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        return self.index[: self.count], {key: value[: self.count] for key, value in self.stored.items()}
+
+
+class DivergenceGuard:
+    """Finds the first sample whose tracking error is beyond ``limit`` or not finite."""
+
+    def __init__(self, *, limit: float, t: np.ndarray, x_ref: np.ndarray) -> None:
+        self.limit, self.t, self.x_ref = limit, t, x_ref
+
+    def check(self, x: np.ndarray, first: int) -> tuple[int, Event] | None:
+        """Check samples ``first, first + 1, ...`` with positions ``x`` (k, n, A).
+
+        Returns
+        -------
+        (samples to keep, event) or None
+            A finite error beyond the limit keeps that sample; a non-finite one does not.
+        """
+        error = x - self.x_ref[first : first + len(x), None, :]
+        worst = np.max(np.abs(error), axis=(1, 2))
+        bad = np.flatnonzero(~(worst <= self.limit))  # NaN compares False: caught too
+        if bad.size == 0:
+            return None
+        at = first + int(bad[0])
+        if np.isfinite(worst[bad[0]]):
+            text = f"diverged: tracking error {worst[bad[0]]:.3g} m exceeds metrics.divergence_limit = {self.limit} m"
+            return at + 1, Event(float(self.t[at]), EventKind.DIVERGED, text)
+        return at, Event(float(self.t[at]), EventKind.DIVERGED, "diverged: non-finite position")
+
+
+def run_loop(
+    controller: Controller,
+    plant: Plant,
+    *,
+    x0: np.ndarray,
+    xi0: np.ndarray,
+    modes: np.ndarray,
+    mode_names: list[str],
+    x_ref: np.ndarray,
+    control_period: float,
+    metrics: MetricsAccumulator,
+    stride: int = 1,
+    divergence_limit: float,
+    events: list[Event] | None = None,
+    progress: Callable[[int], None] | None = None,
+    should_stop: Callable[[], str | None] | None = None,
+) -> LoopOutput:
+    """Run ``controller`` on ``plant`` for ``len(modes) - 1`` hold intervals.
+
+    Every control sample goes through ``metrics``; the arrays keep every
+    ``stride``-th sample (and the last one). Divergence and plant warnings
+    are checked every 50 ms of simulated time; the run is cut at the first
+    sample beyond ``divergence_limit`` or not finite.
+
+    Parameters
+    ----------
+    x0 : ndarray, shape (n, A)
+        Initial positions.
+    xi0 : ndarray, shape (n, A, m)
+        Exosystem states at t = 0.
+    modes : ndarray of int, shape (K + 1,)
+        Topology mode at each sample.
+    x_ref : ndarray, shape (K + 1, A)
+        Reference position at each sample.
+    events : list of Event, optional
+        Events to start with (e.g. that unproven gains were allowed).
+    progress : callable, optional
+        Called with the number of samples done after each block.
+    should_stop : callable, optional
+        Polled every 50 ms of simulated time; a signal name (e.g. "SIGINT")
+        ends the run as ``interrupted`` after the samples already checked.
 
     Returns
     -------
-    RunResult
+    LoopOutput
         Arrays up to the last valid sample; ``status`` says why it ended.
     """
-    s = setup.scenario
-    n, A, h = s.n_agents, s.n_axes, s.control_period
-    n_steps = s.n_control_steps()
-    T = n_steps + 1
-    modes = setup.modes()
-    t = np.arange(T) * h
-    controller = make_controller(
-        graphs=setup.graphs,
-        reference=setup.reference,
-        exosystem=s.exosystem,
-        K=s.K,
-        gamma=s.gamma,
-        control_period=h,
-        observer=dobc and s.observer,
-    )
-    plant.reset(setup.initial_positions, s.xi0)
-    controller.reset(plant.positions(), A, n_steps)
-    x_ref = controller.x_ref
-    metrics = MetricsAccumulator(n, A, transient=s.transient, tolerance=s.settling_tolerance, axes=s.axes)
-    select = controller.select
-    keys = ("x", "v", "u", "d_hat")
-
-    stride = s.record_stride
-    capacity = (T - 1) // stride + 2  # every stride-th sample, plus the last one
-    rec = {key: np.zeros((capacity, n, A)) for key in keys + ("d",)}
-    rec_index = np.zeros(capacity, dtype=np.int64)
-    headings = getattr(plant, "headings", None)
-    has_heading = headings is not None and headings() is not None
-    rec_heading = np.zeros((capacity, n)) if has_heading else None
-    B = min(BLOCK_SAMPLES, T)
-    # Full-rate buffers: the controller's output block Z (holds x, v, u, dhat) and d.
-    buf_z = np.zeros((B,) + controller.output_shape)
-    buf_d = np.zeros((B, n, A))
-    buf_heading = np.zeros((B, n)) if has_heading else None
-    check_every = max(1, int(round(0.05 / h)))  # divergence and warnings: every 50 ms
-    limit = s.divergence_limit
+    n, A = np.shape(x0)
+    n_steps = len(modes) - 1
+    t = np.arange(n_steps + 1) * control_period
     mode_list = [int(m) for m in modes]
-
-    events: list[tuple[float, str]] = [(0.0, note) for note in notes]
-    events.append((0.0, f"start in topology mode {setup.graphs[modes[0]].name!r}"))
+    plant.reset(x0, xi0)
+    controller.reset(plant.positions(), n_steps)
+    has_heading = plant.headings() is not None
+    buffer = SampleBuffer(controller, n_agents=n, n_axes=A, n_samples=n_steps + 1, stride=stride,
+                          headings=has_heading, metrics=metrics, t=t, x_ref=x_ref)
+    guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref)
+    check_every = max(1, int(round(CHECK_INTERVAL_S / control_period)))
+    events = list(events or [])
+    events.append(Event(0.0, EventKind.START, f"start in topology mode {mode_names[mode_list[0]]!r}"))
     status, interrupted_by = "ok", None
-    stored = 0  # rows of rec filled
-    block = 0  # sample index of buffer row 0
-    checked = 0  # samples checked for divergence
-    done = 0  # samples completely written
-
-    def flush(count: int, *, final: bool = False) -> None:
-        """Metrics over buffer rows [0, count), then keep the recorded ones."""
-        nonlocal stored, block, checked
-        span = slice(block, block + count)
-        z = buf_z[:count]
-        metrics.update(t[span], select(z, "x"), x_ref[span], buf_d[:count], select(z, "d_hat"))
-        chosen = np.arange(block, block + count)
-        chosen = chosen[chosen % stride == 0]
-        if final and count and (block + count - 1) % stride:
-            chosen = np.append(chosen, block + count - 1)  # the last sample of a run is always kept
-        at = slice(stored, stored + len(chosen))
-        rec_index[at] = chosen
-        for key in keys:
-            rec[key][at] = select(buf_z[chosen - block], key)
-        rec["d"][at] = buf_d[chosen - block]
-        if rec_heading is not None:
-            rec_heading[at] = buf_heading[chosen - block]
-        stored += len(chosen)
-        block += count
-        checked = block
-
-    def first_bad(count: int) -> int | None:
-        """Check buffer rows since the last check up to ``count``; return how many rows to keep."""
-        nonlocal checked
-        lo = checked - block
-        error = select(buf_z[lo:count], "x") - x_ref[block + lo : block + count, None, :]
-        worst = np.max(np.abs(error), axis=(1, 2))
-        checked = block + count
-        bad = np.flatnonzero(~(worst <= limit))  # NaN compares False: caught too
-        if bad.size == 0:
-            return None
-        row = lo + int(bad[0])
-        if np.isfinite(worst[bad[0]]):
-            events.append((t[block + row], f"diverged: tracking error {worst[bad[0]]:.3g} m exceeds metrics.divergence_limit = {limit} m"))
-            return row + 1  # keep the first sample beyond the limit
-        events.append((t[block + row], "diverged: non-finite position"))
-        return row
-
-    update, positions, disturbance, advance = controller.update, plant.positions, plant.disturbance, plant.advance
+    checked = 0  # samples vouched for by the divergence and warning checks
+    done = 0  # samples completely taken
+    update, positions, disturbance, advance, headings = (
+        controller.update, plant.positions, plant.disturbance, plant.advance, plant.headings
+    )
     started = time.perf_counter()
     try:
-        for k in range(T):
-            j = k - block
-            mode = mode_list[k]
-            if k and mode != mode_list[k - 1]:
-                events.append((t[k], f"switch to topology mode {setup.graphs[mode].name!r}"))
-            buf_z[j] = update(k, positions(), mode)
-            buf_d[j] = disturbance()
+        for k in range(n_steps + 1):
+            j = k - buffer.start
+            if k and mode_list[k] != mode_list[k - 1]:
+                events.append(Event(float(t[k]), EventKind.SWITCH, f"switch to topology mode {mode_names[mode_list[k]]!r}"))
+            buffer.block[j] = update(k, positions(), mode_list[k])
+            buffer.d[j] = disturbance()
             if has_heading:
-                buf_heading[j] = headings()
+                buffer.heading[j] = headings()
             done = k + 1
-            if done % check_every == 0 or k == n_steps or j == B - 1:
+            if done % check_every == 0 or k == n_steps or j == buffer.rows - 1:
+                stop = should_stop() if should_stop is not None else None
+                if stop:
+                    raise Interrupted(stop)
                 warning = plant.warning()
                 if warning:
-                    # MuJoCo resets a bad state: keep only what the previous check vouched for.
-                    status = "diverged"
-                    events.append((t[checked - 1] if checked else 0.0, f"diverged: {warning}"))
-                    done = checked
+                    # A solver reset its state: keep only what the previous check vouched for.
+                    status, done = "diverged", checked
+                    events.append(Event(float(t[checked - 1]) if checked else 0.0, EventKind.DIVERGED, f"diverged: {warning}"))
                     break
-                keep = first_bad(j + 1)
-                if keep is not None:
-                    status = "diverged"
-                    done = block + keep
+                lo = checked - buffer.start
+                cut = guard.check(buffer.select(buffer.block[lo : j + 1], "x"), checked)
+                if cut is not None:
+                    status, (done, event) = "diverged", cut
+                    events.append(event)
                     break
+                checked = done
             if k == n_steps:
                 break
-            if j == B - 1:
-                flush(B)
+            if j == buffer.rows - 1:
+                buffer.flush(buffer.rows)
+                if progress is not None:
+                    progress(done)
             advance(controller.u)
     except Interrupted as stop:
         status, interrupted_by = "interrupted", stop.signal_name
-        events.append((t[max(done - 1, 0)], f"interrupted by {stop.signal_name}"))
+        events.append(Event(float(t[max(done - 1, 0)]), EventKind.INTERRUPTED, f"interrupted by {stop.signal_name}"))
     except Exception as error:  # noqa: BLE001 - keep what was simulated, report the cause
         status = "error"
-        events.append((t[max(done - 1, 0)], f"error: {type(error).__name__}: {error}"))
+        events.append(Event(float(t[max(done - 1, 0)]), EventKind.ERROR, f"error: {type(error).__name__}: {error}"))
     wall = time.perf_counter() - started
-    if done > block:  # (a cut never reaches behind a flush: flushing is a check)
-        flush(done - block, final=True)
-
-    index = rec_index[:stored]
-    result = RunResult(
-        t=t[index],
-        x=rec["x"][:stored],
-        x_ref=x_ref[index],
-        v=rec["v"][:stored],
-        u=rec["u"][:stored],
-        d=rec["d"][:stored],
-        d_hat=rec["d_hat"][:stored],
-        mode=modes[index],
-        status=status,
-        physics_steps=plant.physics_steps,
-        control_steps=max(done - 1, 0),
-        wall_time_s=wall,
-        plant=plant.kind,
-        dobc=dobc and s.observer,
-        events=events,
-        interrupted_by=interrupted_by,
-        heading=None if rec_heading is None else rec_heading[:stored],
-    )
-    result.metrics = metrics.result()
-    return result
+    if done > buffer.start:  # (a cut never reaches behind a flush: flushing follows a check)
+        buffer.flush(done - buffer.start, final=True)
+    if progress is not None:
+        progress(done)
+    index, arrays = buffer.result()
+    return LoopOutput(index=index, arrays=arrays, metrics=metrics, status=status, events=events,
+                      interrupted_by=interrupted_by, samples=done, wall_time_s=wall)

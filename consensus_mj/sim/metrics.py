@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .results import AxisTracking, DisturbanceMetrics, TrackingMetrics
+
 __all__ = ["MetricsAccumulator", "tracking_metrics"]
 
 
@@ -75,34 +77,33 @@ class MetricsAccumulator:
             return self.first_t
         return self._t_after_outside
 
-    def result(self) -> dict:
+    def result(self) -> tuple[TrackingMetrics, DisturbanceMetrics]:
         """The ``tracking`` and ``disturbance`` sections of ``metrics.json``."""
         n_agents = self.sq_error.shape[0]
         wc = self.window_count
         per_agent = [None if wc == 0 else float(np.sqrt(self.sq_error[i].sum() / (wc * len(self.axes)))) for i in range(n_agents)]
         final = self.final
-        return {
-            "tracking": {
-                "rms_after_transient": self._rms(self.sq_error),
-                "max_abs_after_transient": self.max_window if wc else None,
-                "max_abs_final": float(np.max(final)) if final is not None else None,
-                "settling_time": self.settling_time(),
-                "settling_tolerance": self.tolerance,
-                "per_axis": {
-                    axis: {
-                        "rms_after_transient": self._rms(self.sq_error[:, a]),
-                        "max_abs_final": float(np.max(final[:, a])) if final is not None else None,
-                    }
-                    for a, axis in enumerate(self.axes)
-                },
-                "per_agent_rms_after_transient": per_agent,
+        tracking = TrackingMetrics(
+            rms_after_transient=self._rms(self.sq_error),
+            max_abs_after_transient=self.max_window if wc else None,
+            max_abs_final=float(np.max(final)) if final is not None else None,
+            settling_time=self.settling_time(),
+            settling_tolerance=self.tolerance,
+            per_axis={
+                axis: AxisTracking(
+                    rms_after_transient=self._rms(self.sq_error[:, a]),
+                    max_abs_final=float(np.max(final[:, a])) if final is not None else None,
+                )
+                for a, axis in enumerate(self.axes)
             },
-            "disturbance": {
-                "rms_estimation_error_after_transient": self._rms(self.sq_estimate),
-                "rms_disturbance_after_transient": self._rms(self.sq_disturbance),
-                "per_axis_rms_estimation_error": {axis: self._rms(self.sq_estimate[:, a]) for a, axis in enumerate(self.axes)},
-            },
-        }
+            per_agent_rms_after_transient=per_agent,
+        )
+        disturbance = DisturbanceMetrics(
+            rms_estimation_error_after_transient=self._rms(self.sq_estimate),
+            rms_disturbance_after_transient=self._rms(self.sq_disturbance),
+            per_axis_rms_estimation_error={axis: self._rms(self.sq_estimate[:, a]) for a, axis in enumerate(self.axes)},
+        )
+        return tracking, disturbance
 
 
 def tracking_metrics(
@@ -115,7 +116,7 @@ def tracking_metrics(
     transient: float,
     tolerance: float,
     axes: tuple[str, ...],
-) -> dict:
+) -> tuple[TrackingMetrics, DisturbanceMetrics]:
     """Metrics of recorded arrays in one go (see :class:`MetricsAccumulator`).
 
     Parameters

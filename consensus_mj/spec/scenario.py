@@ -306,6 +306,7 @@ class Scenario:
     divergence_limit: float
     regression: dict = field(default_factory=dict)
     recording_rate: float | None = None
+    source_bytes: bytes = field(default=b"", repr=False, compare=False)
 
     @property
     def record_stride(self) -> int:
@@ -390,11 +391,13 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
             )
         path = bundled
     try:
-        text = path.read_bytes().decode("utf-8")
+        raw = path.read_bytes()
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as error:
         reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
         raise ScenarioError(f"{path.name}: cannot read file ({reason})") from None
-    return parse_scenario(text, source=path.name, default_name=path.stem, base_dir=path.parent)
+    scenario = parse_scenario(text, source=path.name, default_name=path.stem, base_dir=path.parent)
+    return dataclasses.replace(scenario, source_bytes=raw)
 
 
 def parse_scenario(

@@ -133,3 +133,28 @@ def _build_schedule(s: Scenario, graphs: tuple[Graph, ...]) -> Schedule:
     if s.switch_period is not None and len(graphs) > 1:
         return Schedule.cycle(len(graphs), s.switch_period, s.duration)
     return Schedule.fixed()
+
+
+MUJOCO_AXES = ("x", "y")
+
+
+def physics_substeps(scenario: Scenario) -> int:
+    """Physics steps per control period on the MuJoCo plant.
+
+    Raises
+    ------
+    ScenarioError
+        ``controller.control_period`` is not an integer multiple of
+        ``plant.timestep``, or an axis is not one the robots move on.
+    """
+    s = scenario
+    if any(axis not in MUJOCO_AXES for axis in s.axes):
+        raise ScenarioError(f"{s.source}: axes: the MuJoCo robots move in x and y, got {list(s.axes)}")
+    ratio = s.control_period / s.plant.timestep
+    substeps = int(round(ratio))
+    if substeps < 1 or abs(ratio - substeps) > 1e-9 * ratio:
+        raise ScenarioError(
+            f"{s.source}: controller.control_period: expected an integer multiple of plant.timestep = "
+            f"{s.plant.timestep} s, got {s.control_period} s (ratio {ratio:.6g})"
+        )
+    return substeps

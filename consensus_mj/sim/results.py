@@ -1,0 +1,183 @@
+"""Typed results of a run: the arrays, and :class:`RunMetrics`, which is exactly ``metrics.json``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from .events import Event
+
+__all__ = [
+    "AxisTracking",
+    "TrackingMetrics",
+    "DisturbanceMetrics",
+    "RunMetrics",
+    "CompareMetrics",
+    "RunResult",
+    "ARRAY_KEYS",
+    "RUN_STATUSES",
+    "dobc_improvement",
+    "to_json",
+]
+
+ARRAY_KEYS = ("t", "x", "x_ref", "v", "u", "d", "d_hat", "mode")
+RUN_STATUSES = ("ok", "diverged", "interrupted", "error")
+
+
+def to_json(value: Any) -> Any:
+    """JSON-ready form of dataclasses, enums, numpy scalars; non-finite floats become None."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_json(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Enum):
+        return value.value
+    if isinstance(value, dict):
+        return {str(k): to_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+@dataclass(frozen=True)
+class AxisTracking:
+    """Tracking on one axis [m]."""
+
+    rms_after_transient: float | None
+    max_abs_final: float | None
+
+
+@dataclass(frozen=True)
+class TrackingMetrics:
+    """``|x_i - x0|`` over the evaluation window (``tracking`` in ``metrics.json``) [m, s].
+
+    ``settling_time`` is the first time after which every ``|x_i - x0|``
+    stays below ``settling_tolerance`` (None: never).
+    """
+
+    rms_after_transient: float | None
+    max_abs_after_transient: float | None
+    max_abs_final: float | None
+    settling_time: float | None
+    settling_tolerance: float
+    per_axis: dict[str, AxisTracking]
+    per_agent_rms_after_transient: list[float | None]
+
+
+@dataclass(frozen=True)
+class DisturbanceMetrics:
+    """``d - d_hat`` and ``d`` over the evaluation window (``disturbance``) [m/s]."""
+
+    rms_estimation_error_after_transient: float | None
+    rms_disturbance_after_transient: float | None
+    per_axis_rms_estimation_error: dict[str, float | None]
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Everything ``metrics.json`` holds for one run, field for field."""
+
+    scenario: str
+    source: str
+    plant: str
+    dobc: bool
+    seed: int
+    duration: float
+    simulated_time: float
+    status: str
+    transient_s: float
+    agents: int
+    axes: list[str]
+    gamma: float
+    K: list[float]
+    control_period: float
+    physics_timestep: float | None
+    tracking: TrackingMetrics
+    disturbance: DisturbanceMetrics
+    wall_time_s: float
+    real_time_factor: float | None
+    physics_steps: int
+    control_steps: int
+    events: list[Event]
+    provenance: dict | None = None
+
+    def to_json(self) -> dict:
+        return to_json(self)
+
+
+def dobc_improvement(on: RunMetrics, off: RunMetrics) -> float | None:
+    """rms tracking error without the observer over rms with it (None if undefined)."""
+    rms_on, rms_off = on.tracking.rms_after_transient, off.tracking.rms_after_transient
+    if not rms_on or rms_off is None:
+        return None
+    return rms_off / rms_on
+
+
+@dataclass(frozen=True)
+class CompareMetrics:
+    """``metrics.json`` of ``consensus-mj compare``: both runs and the ratio."""
+
+    scenario: str
+    plant: str
+    seed: int
+    runs: dict[str, RunMetrics]
+    dobc_improvement: float | None
+    provenance: dict | None = None
+
+    def to_json(self) -> dict:
+        return to_json(self)
+
+
+@dataclass
+class RunResult:
+    """Arrays recorded at the stored control samples, and the run's metrics.
+
+    Attributes
+    ----------
+    t : (T,)  sample times [s]
+    x : (T, n, A)  positions [m];  x_ref : (T, A) reference [m]
+    v : (T, n, A)  leader-velocity estimates [m/s]
+    u : (T, n, A)  commands held from each sample [m/s]
+    d, d_hat : (T, n, A)  true and estimated disturbance [m/s]
+    mode : (T,)  topology mode index
+    heading : (T, n) yaw [rad] for robots with one, else None
+    status : one of RUN_STATUSES
+    interrupted_by : "SIGINT" / "SIGTERM" when interrupted
+    metrics : RunMetrics
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x_ref: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    d_hat: np.ndarray
+    mode: np.ndarray
+    status: str
+    metrics: RunMetrics
+    interrupted_by: str | None = None
+    heading: np.ndarray | None = None
+    events: list[Event] = field(default_factory=list)
+
+    @property
+    def dobc(self) -> bool:
+        return self.metrics.dobc
+
+    @property
+    def plant(self) -> str:
+        return self.metrics.plant
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The recorded arrays by name (``heading (T, n)`` too for robots with one)."""
+        arrays = {key: getattr(self, key) for key in ARRAY_KEYS}
+        if self.heading is not None:
+            arrays["heading"] = self.heading
+        return arrays
