@@ -1,5 +1,11 @@
 """Scenario files (TOML) loaded into frozen dataclasses, and validated.
 
+The file format is defined by the pydantic models of
+:mod:`consensus_mj.spec.schema`; this module reads files (regular files
+only, at most 16 MiB, UTF-8), parses the TOML, validates it with those
+models and converts the result into the frozen :class:`Scenario` used at
+run time. :func:`scenario_json_schema` gives the format as a JSON Schema.
+
 Every problem is reported as one :class:`ScenarioError` line naming the
 file, the key path (arrays indexed from 0) and what was expected, e.g.
 ``paper.toml: topology.graphs[2].edges[3]: agent 7 does not exist (agents are 1..4)``.
@@ -14,171 +20,60 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import re
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
+from pydantic_core import PydanticCustomError
 
-from ..model import analysis
 from ..model.exosystem import Exosystem
 from ..resources import bundled_scenario, bundled_scenario_names
+from . import schema
+from .schema import (
+    AXIS_NAMES,
+    MAX_AGENTS,
+    MAX_ARRAY_DEPTH,
+    MAX_DEPTH,
+    MAX_FILE_BYTES,
+    MAX_RECORD_BYTES,
+    PLANT_KINDS,
+    ROBOT_MODELS,
+    WIND_TARGETS,
+    ScenarioFile,
+    one_line,
+    scenario_json_schema,
+)
 
 __all__ = [
     "ScenarioError",
     "Scenario",
     "PlantConfig",
+    "Uniform",
+    "GraphSpec",
+    "GeneratedTopology",
     "load_scenario",
     "parse_scenario",
+    "scenario_json_schema",
+    "AXIS_NAMES",
+    "MAX_AGENTS",
+    "MAX_RECORD_BYTES",
+    "PLANT_KINDS",
+    "ROBOT_MODELS",
+    "WIND_TARGETS",
 ]
-
-AXIS_NAMES = ("x", "y", "z")
-MAX_AGENTS = 2000
-# Recorded arrays (x, v, u, d, d_hat) above this are refused before a run.
-MAX_RECORD_BYTES = 8 * 2**30
-PLANT_KINDS = ("ideal", "mujoco")
-ROBOT_MODELS = ("point_mass", "planar")
-WIND_TARGETS = ("xfrc_applied", "qfrc_applied")
 
 
 class ScenarioError(ValueError):
     """An invalid scenario: the message is one line, file and key first."""
 
 
-# ---------------------------------------------------------------- helpers ---
-
-
-class _Reader:
-    """Typed access to one TOML table, with errors naming file and key path."""
-
-    def __init__(self, source: str, table: Any, path: str, allowed: tuple[str, ...]) -> None:
-        self.source = source
-        self.path = path
-        if not isinstance(table, dict):
-            self.fail(path, f"expected a table, got {_kind(table)}")
-        self.table = table
-        for key in table:
-            if key not in allowed:
-                self.fail(self.key(key), f"unknown key (expected one of: {', '.join(allowed)})")
-
-    def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
-
-    def fail(self, key: str, message: str) -> None:
-        raise ScenarioError(f"{self.source}: {key or '(top level)'}: {message}")
-
-    def has(self, name: str) -> bool:
-        return name in self.table
-
-    def sub(self, name: str, allowed: tuple[str, ...]) -> "_Reader":
-        return _Reader(self.source, self.table.get(name, {}), self.key(name), allowed)
-
-    def number(
-        self,
-        name: str,
-        default: float | None = None,
-        *,
-        positive: bool = False,
-        nonnegative: bool = False,
-        required: bool = False,
-    ) -> float:
-        if name not in self.table:
-            if required or default is None:
-                self.fail(self.key(name), "missing (expected a number)")
-            return float(default)
-        return _number(self, self.key(name), self.table[name], positive=positive, nonnegative=nonnegative)
-
-    def integer(self, name: str, default: int | None = None, *, minimum: int | None = None) -> int:
-        if name not in self.table:
-            if default is None:
-                self.fail(self.key(name), "missing (expected an integer)")
-            return int(default)
-        value = self.table[name]
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(self.key(name), f"expected an integer, got {_kind(value)}")
-        if minimum is not None and value < minimum:
-            self.fail(self.key(name), f"expected an integer >= {minimum}, got {value}")
-        return int(value)
-
-    def boolean(self, name: str, default: bool) -> bool:
-        if name not in self.table:
-            return default
-        value = self.table[name]
-        if not isinstance(value, bool):
-            self.fail(self.key(name), f"expected true or false, got {_kind(value)}")
-        return value
-
-    def string(self, name: str, default: str | None = None, *, choices: tuple[str, ...] | None = None) -> str:
-        if name not in self.table:
-            if default is None:
-                self.fail(self.key(name), "missing (expected a string)")
-            return default
-        value = self.table[name]
-        if not isinstance(value, str):
-            self.fail(self.key(name), f"expected a string, got {_kind(value)}")
-        if choices is not None and value not in choices:
-            self.fail(self.key(name), f"expected one of {', '.join(choices)}, got {value!r}")
-        return value
-
-    def array(self, name: str, *, ndim: int | tuple[int, ...], key: str | None = None, value: Any = None) -> np.ndarray:
-        """A numeric array of the given rank(s); rejects ragged, bool, NaN and inf."""
-        key = key or self.key(name)
-        value = self.table[name] if value is None else value
-        return _array(self, key, value, ndim)
-
-
-def _kind(value: Any) -> str:
-    if isinstance(value, bool):
-        return f"a boolean ({str(value).lower()})"
-    if isinstance(value, (int, float)):
-        return f"a number ({value})"
-    if isinstance(value, str):
-        return f"a string ({value!r})"
-    if isinstance(value, list):
-        return f"an array of {len(value)}"
-    if isinstance(value, dict):
-        return "a table"
-    return type(value).__name__
-
-
-def _number(reader: _Reader, key: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        reader.fail(key, f"expected a number, got {_kind(value)}")
-    value = float(value)
-    if not math.isfinite(value):
-        reader.fail(key, f"expected a finite number, got {value}")
-    if positive and value <= 0:
-        reader.fail(key, f"expected a number > 0, got {value}")
-    if nonnegative and value < 0:
-        reader.fail(key, f"expected a number >= 0, got {value}")
-    return value
-
-
-def _array(reader: _Reader, key: str, value: Any, ndim: int | tuple[int, ...]) -> np.ndarray:
-    ranks = (ndim,) if isinstance(ndim, int) else ndim
-    want = " or ".join(f"{r}-D" for r in ranks)
-
-    def shape_of(v: Any, where: str) -> tuple[int, ...]:
-        if isinstance(v, list):
-            if not v:
-                return (0,)
-            shapes = [shape_of(item, f"{where}[{i}]") for i, item in enumerate(v)]
-            if any(s != shapes[0] for s in shapes):
-                reader.fail(where, f"expected a rectangular {want} numeric array, rows differ in length")
-            return (len(v),) + shapes[0]
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            reader.fail(where, f"expected a number, got {_kind(v)}")
-        if not math.isfinite(float(v)):
-            reader.fail(where, f"expected a finite number, got {v}")
-        return ()
-
-    if not isinstance(value, list):
-        reader.fail(key, f"expected a {want} numeric array, got {_kind(value)}")
-    shape = shape_of(value, key)
-    if len(shape) not in ranks:
-        reader.fail(key, f"expected a {want} numeric array, got a {len(shape)}-D one of shape {shape}")
-    return np.array(value, dtype=float).reshape(shape)
+# ------------------------------------------------------------ dataclasses ---
 
 
 @dataclass(frozen=True)
@@ -306,6 +201,8 @@ class Scenario:
     divergence_limit: float
     regression: dict = field(default_factory=dict)
     recording_rate: float | None = None
+    intersample: str = "hold"
+    source_bytes: bytes = field(default=b"", repr=False, compare=False)
 
     @property
     def record_stride(self) -> int:
@@ -327,13 +224,29 @@ class Scenario:
         return int(round(self.duration / self.control_period))
 
     def replace(self, **changes: Any) -> "Scenario":
-        """A copy with fields changed (``--seed``, ``--duration``, ``--no-dobc``)."""
-        if "duration" in changes and "transient" not in changes:
+        """A copy with fields changed (``--seed``, ``--duration``, ``--no-dobc``).
+
+        The copy is validated exactly like a file: it is written back into
+        the file format and checked by the same models, so a bad value
+        raises the same one-line :class:`ScenarioError`. A changed
+        ``duration`` rescales ``transient`` by the same fraction unless
+        ``transient`` is given too.
+
+        Raises
+        ------
+        ScenarioError
+            A changed value is invalid (one line).
+        """
+        duration = changes.get("duration")
+        if "duration" in changes and "transient" not in changes and _is_finite_number(duration) and duration > 0:
             # Keep the evaluation window at the same fraction of the run.
-            changes["transient"] = self.transient * changes["duration"] / self.duration
-        new = dataclasses.replace(self, **changes)
-        _check_timing(new)
-        return new
+            changes["transient"] = self.transient * duration / self.duration
+        draft = dataclasses.replace(self, **changes)
+        try:
+            data = _to_file(draft)
+        except (TypeError, ValueError, AttributeError, OverflowError) as error:
+            raise ScenarioError(f"{self.source}: {' '.join(str(error).split())}") from None
+        return _build(data, source=self.source, default_name=self.name, base_dir=None, source_bytes=self.source_bytes)
 
     def realize(self) -> "Setup":
         """Draw the seeded values: see :func:`consensus_mj.spec.setup.realize`."""
@@ -345,27 +258,6 @@ class Scenario:
 # ---------------------------------------------------------------- loading ---
 
 
-_TOP_KEYS = (
-    "name",
-    "description",
-    "seed",
-    "duration",
-    "transient",
-    "agents",
-    "axes",
-    "initial",
-    "reference",
-    "topology",
-    "controller",
-    "disturbance",
-    "observer",
-    "plant",
-    "metrics",
-    "recording",
-    "regression",
-)
-
-
 def load_scenario(path_or_name: str | Path) -> Scenario:
     """Load a scenario file, or a bundled scenario by name.
 
@@ -374,416 +266,313 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     path_or_name : str or Path
         A path to a ``.toml`` file, or the stem of a file in ``scenarios/``.
 
+    Returns
+    -------
+    Scenario
+        The validated scenario; ``source_bytes`` holds the file's bytes.
+
     Raises
     ------
     ScenarioError
-        Unreadable file, invalid TOML or any invalid key (one line).
+        A missing, unreadable, non-regular (directory, FIFO, device) or
+        oversized (> 16 MiB) file, non-UTF-8 text, invalid TOML or any
+        invalid key (one line).
     """
     path = Path(path_or_name)
-    if not path.exists() and path.suffix == "" and len(path.parts) == 1:
+    if not os.path.lexists(path) and path.suffix == "" and len(path.parts) == 1:
         bundled = bundled_scenario(str(path_or_name))
         if bundled is None:
             names = bundled_scenario_names()
-            raise ScenarioError(
-                f"{path_or_name}: no such file and no bundled scenario of that name "
-                f"(bundled: {', '.join(names)})"
-            )
+            raise ScenarioError(one_line(
+                f"{path_or_name}: no such file and no bundled scenario of that name (bundled: {', '.join(names)})"
+            ))
         path = bundled
+    source = one_line(path.name)
+    data = _read_capped(path, source)
     try:
-        text = path.read_bytes().decode("utf-8")
-    except (OSError, UnicodeDecodeError) as error:
-        reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
-        raise ScenarioError(f"{path.name}: cannot read file ({reason})") from None
-    return parse_scenario(text, source=path.name, default_name=path.stem, base_dir=path.parent)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ScenarioError(f"{source}: cannot read file (not UTF-8 text: byte {error.start} is invalid)") from None
+    return parse_scenario(text, source=source, default_name=path.stem, base_dir=path.parent, source_bytes=data)
+
+
+def _read_capped(path: Path, source: str) -> bytes:
+    """The bytes of a regular file of at most ``MAX_FILE_BYTES``; never blocks on a FIFO."""
+
+    def refuse(reason: str) -> ScenarioError:
+        return ScenarioError(f"{source}: cannot read file ({reason})")
+
+    def kind_of(mode: int) -> str:
+        for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+            if test(mode):
+                return name
+        return "not a regular file"
+
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError) as error:
+        raise refuse(getattr(error, "strerror", None) or str(error)) from None
+    if not stat.S_ISREG(info.st_mode):
+        raise refuse(f"{kind_of(info.st_mode)}, expected a regular file")
+    if info.st_size > MAX_FILE_BYTES:
+        raise refuse(f"{info.st_size} bytes, more than {MAX_FILE_BYTES // 2**20} MiB")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+    except (OSError, ValueError) as error:
+        raise refuse(getattr(error, "strerror", None) or str(error)) from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):  # replaced between stat and open
+            raise refuse(f"{kind_of(mode)}, expected a regular file")
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, min(1 << 20, MAX_FILE_BYTES + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > MAX_FILE_BYTES:
+            raise refuse(f"more than {MAX_FILE_BYTES // 2**20} MiB")
+    except OSError as error:
+        raise refuse(error.strerror or str(error)) from None
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
 
 
 def parse_scenario(
-    text: str, *, source: str = "<string>", default_name: str = "scenario", base_dir: Path | None = None
+    text: str,
+    *,
+    source: str = "<string>",
+    default_name: str = "scenario",
+    base_dir: Path | None = None,
+    source_bytes: bytes | None = None,
 ) -> Scenario:
     """Parse and validate scenario TOML text; see :func:`load_scenario`.
 
-    ``base_dir`` resolves relative paths in the file (``plant.robot``).
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    source : str
+        File name used in error messages.
+    default_name : str
+        ``name`` when the file has none (made safe: other characters become ``_``).
+    base_dir : Path, optional
+        Resolves relative paths in the file (``plant.robot``).
+    source_bytes : bytes, optional
+        The file's exact bytes (default: ``text`` encoded as UTF-8).
+
+    Raises
+    ------
+    ScenarioError
+        Invalid TOML or any invalid key (one line).
     """
+    source = one_line(source)
+    if not isinstance(text, str):
+        raise ScenarioError(f"{source}: cannot read file (expected text, got {type(text).__name__})")
+    if len(text) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{source}: cannot read file (more than {MAX_FILE_BYTES // 2**20} MiB)")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise ScenarioError(f"{source}: invalid TOML ({' '.join(str(error).split())})") from None
-    top = _Reader(source, data, "", _TOP_KEYS)
-
-    name = top.string("name", default_name)
-    n_agents = top.integer("agents", minimum=1)
-    if n_agents > MAX_AGENTS:
-        # The checks of Theorem 4 need eig(L + B), dense O(n^3): 2.4 s at n = 2000.
-        top.fail("agents", f"expected at most {MAX_AGENTS} agents, got {n_agents}")
-    axes = _axes(top)
-    duration = top.number("duration", 60.0, positive=True)
-    if duration > 1e6:
-        top.fail("duration", f"expected at most 1e6 s, got {duration}")
-
-    controller = top.sub("controller", ("gamma", "control_period"))
-    gamma = controller.number("gamma", required=True, positive=True)
-    control_period = controller.number("control_period", 0.01, positive=True)
-
-    initial = top.sub("initial", ("positions",))
-    initial_positions = _initial_positions(initial, n_agents, len(axes))
-
-    offsets, velocities, sines = _reference(top, axes)
-    graphs, generated, period, times, sequence = _topology(top, n_agents)
-    W, C, xi0, disturbance = _disturbance(top, n_agents, axes)
-    observer, K, poles = _observer(top, W, C)
-    plant = _plant(top, base_dir)
-
-    metrics = top.sub("metrics", ("settling_tolerance", "divergence_limit"))
-    recording = top.sub("recording", ("rate",))
-    scenario = Scenario(
-        name=name,
-        source=source,
-        description=top.string("description", ""),
-        seed=top.integer("seed", 0, minimum=0),
-        duration=duration,
-        transient=top.number("transient", duration / 2.0, nonnegative=True),
-        n_agents=n_agents,
-        axes=axes,
-        initial_positions=initial_positions,
-        reference_offsets=offsets,
-        reference_velocities=velocities,
-        reference_sines=sines,
-        graphs=graphs,
-        generated=generated,
-        switch_period=period,
-        switch_times=times,
-        switch_sequence=sequence,
-        gamma=gamma,
-        control_period=control_period,
-        disturbance=disturbance,
-        W=W,
-        C=C,
-        xi0=xi0,
-        observer=observer,
-        K=K,
-        observer_poles=poles,
-        plant=plant,
-        settling_tolerance=metrics.number("settling_tolerance", 0.05, positive=True),
-        divergence_limit=metrics.number("divergence_limit", 1e3, positive=True),
-        regression=_regression(top),
-        recording_rate=recording.number("rate", positive=True) if recording.has("rate") else None,
-    )
-    _check_timing(scenario)
-    return scenario
+        raise ScenarioError(one_line(f"{source}: invalid TOML ({' '.join(str(error).split())})")) from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: invalid TOML (nested too deeply)") from None
+    _check_depth(data, source)
+    if source_bytes is None:
+        source_bytes = text.encode("utf-8", "surrogatepass")
+    return _build(data, source=source, default_name=default_name, base_dir=base_dir, source_bytes=source_bytes)
 
 
-def _check_timing(s: Scenario) -> None:
-    def fail(key: str, message: str) -> None:
-        raise ScenarioError(f"{s.source}: {key}: {message}")
-
-    steps = s.duration / s.control_period
-    if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
-        fail("duration", f"expected a whole number of control periods ({s.control_period} s), got {s.duration} s")
-    if round(steps) > 50_000_000:
-        fail("controller.control_period", f"{round(steps)} control steps is more than 5e7")
-    if s.recording_rate is not None:
-        per_sample = s.recording_rate * s.control_period  # stored samples per control sample
-        stride = 1.0 / per_sample
-        if per_sample > 1 + 1e-9 or abs(stride - round(stride)) > 1e-6 * stride:
-            fail(
-                "recording.rate",
-                f"expected the control rate {1 / s.control_period:g} Hz divided by a whole number, got {s.recording_rate:g} Hz",
-            )
-    record_bytes = 5 * 8 * (round(steps) // s.record_stride + 2) * s.n_agents * s.n_axes
-    if record_bytes > MAX_RECORD_BYTES:
-        fail(
-            "duration",
-            f"the recorded arrays would take {record_bytes / 2**30:.1f} GiB (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB): "
-            "shorten the run, lower recording.rate or lengthen controller.control_period",
-        )
-    if not s.transient < s.duration:
-        fail("transient", f"expected a time in [0, duration = {s.duration}) s, got {s.transient}")
-    ratio = s.control_period / s.plant.timestep
-    if s.plant.kind == "mujoco" and (abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1):
-        fail(
-            "controller.control_period",
-            f"expected an integer multiple of plant.timestep = {s.plant.timestep} s, got {s.control_period} s "
-            f"(ratio {ratio:.6g})",
-        )
+def _check_depth(data: dict, source: str) -> None:
+    """Refuse tables and arrays nested deeper than the format uses (no recursion)."""
+    stack: list[tuple[Any, str, int, int]] = [(data, "", 1, 0)]
+    while stack:
+        node, path, depth, arrays = stack.pop()
+        if depth > MAX_DEPTH or arrays > MAX_ARRAY_DEPTH:
+            raise ScenarioError(one_line(
+                f"{source}: {path.lstrip('.') or '(top level)'}: expected tables and arrays nested at most {MAX_DEPTH} "
+                f"deep (arrays at most {MAX_ARRAY_DEPTH}), got deeper nesting"
+            ))
+        if isinstance(node, dict):
+            stack.extend((v, f"{path}.{k}", depth + 1, 0) for k, v in node.items() if isinstance(v, (dict, list)))
+        else:
+            stack.extend((v, f"{path}[{i}]", depth + 1, arrays + 1 if isinstance(v, list) else 0)
+                         for i, v in enumerate(node) if isinstance(v, (dict, list)))
 
 
-def _axes(top: _Reader) -> tuple[str, ...]:
-    if not top.has("axes"):
-        return ("x", "y")
-    value = top.table["axes"]
-    if not isinstance(value, list) or not value or not all(isinstance(a, str) for a in value):
-        top.fail("axes", f"expected a non-empty array of axis names from x, y, z, got {_kind(value)}")
-    if any(a not in AXIS_NAMES for a in value) or len(set(value)) != len(value):
-        top.fail("axes", f"expected distinct axis names from x, y, z, got {value}")
-    if list(value) != [a for a in AXIS_NAMES if a in value]:
-        top.fail("axes", f"expected axes in the order x, y, z, got {value}")
-    return tuple(value)
+def _safe_name(stem: str) -> str:
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", stem)
+    if not name or not name[0].isascii() or not name[0].isalnum():
+        name = "scenario" + ("-" + name if name else "")
+    return name[:100]
 
 
-def _initial_positions(initial: _Reader, n_agents: int, n_axes: int) -> np.ndarray | Uniform:
-    if not initial.has("positions"):
-        return Uniform(0.0, 5.0)
-    value = initial.table["positions"]
-    key = initial.key("positions")
-    if isinstance(value, dict):
-        return _uniform(initial, key, value)
-    positions = initial.array("positions", ndim=2)
-    if positions.shape != (n_agents, n_axes):
-        initial.fail(key, f"expected shape ({n_agents}, {n_axes}) (agents, axes), got {positions.shape}")
-    return positions
+def _build(data: dict, *, source: str, default_name: str, base_dir: Path | None, source_bytes: bytes) -> Scenario:
+    """Validate file-format ``data`` and convert it to a :class:`Scenario`."""
+    try:
+        model = ScenarioFile.model_validate(data, context={"base_dir": base_dir})
+    except ValidationError as error:
+        raise ScenarioError(schema.translate(error, source)) from None
+    except PydanticCustomError as error:  # raised outside a validator's reach
+        raise ScenarioError(one_line(f"{source}: {error.context.get('message', str(error)) if error.context else error}")) from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: expected nesting the format allows, got deeper nesting") from None
+    return _from_model(model, source=source, default_name=default_name, source_bytes=source_bytes)
 
 
-def _reference(top: _Reader, axes: tuple[str, ...]):
-    reference = top.sub("reference", axes)
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=array.dtype, copy=True)
+    array.setflags(write=False)
+    return array
+
+
+def _from_model(m: ScenarioFile, *, source: str, default_name: str, source_bytes: bytes) -> Scenario:
+    d = m.derived
+    axes = tuple(m.axes)
+    positions = m.initial.positions
+    if positions is None:
+        initial: np.ndarray | Uniform = Uniform(0.0, 5.0)
+    elif isinstance(positions, schema.UniformTable):
+        initial = Uniform(float(positions.uniform[0]), float(positions.uniform[1]))
+    else:
+        initial = _readonly(positions)
     offsets, velocities, sines = [], [], []
     for axis in axes:
-        table = reference.sub(axis, ("offset", "velocity", "sines"))
-        offsets.append(_value_or_uniform(table, "offset", 0.0))
-        velocities.append(table.number("velocity", 0.0))
-        terms = []
-        if table.has("sines"):
-            raw = table.table["sines"]
-            if not isinstance(raw, list):
-                table.fail(table.key("sines"), f"expected an array of tables, got {_kind(raw)}")
-            if len(raw) > 64:
-                table.fail(table.key("sines"), f"expected at most 64 sine terms, got {len(raw)}")
-            for j, item in enumerate(raw):
-                term = _Reader(top.source, item, f"{table.key('sines')}[{j}]", ("amplitude", "frequency", "phase"))
-                terms.append(
-                    (
-                        term.number("amplitude", required=True),
-                        term.number("frequency", required=True, nonnegative=True),
-                        term.number("phase", 0.0),
-                    )
-                )
-        sines.append(tuple(terms))
-    return tuple(offsets), tuple(velocities), tuple(sines)
-
-
-def _topology(top: _Reader, n_agents: int):
-    topo = top.sub("topology", ("graphs", "generate", "period", "switch_times", "sequence"))
-    if topo.has("graphs") == topo.has("generate"):
-        topo.fail(topo.path, "expected exactly one of 'graphs' (explicit) or 'generate' (random)")
-    graphs: list[GraphSpec] = []
-    generated = None
-    if topo.has("graphs"):
-        raw = topo.table["graphs"]
-        if not isinstance(raw, list) or not raw:
-            topo.fail(topo.key("graphs"), f"expected a non-empty array of tables, got {_kind(raw)}")
-        for g, item in enumerate(raw):
-            graphs.append(_graph(top.source, item, f"{topo.key('graphs')}[{g}]", g, n_agents))
-        names = [spec.name for spec in graphs]
-        for g, graph_name in enumerate(names):
-            if names.index(graph_name) != g:
-                topo.fail(f"{topo.key('graphs')}[{g}].name", f"duplicate graph name {graph_name!r}")
-        n_modes = len(graphs)
-    else:
-        gen = topo.sub("generate", ("modes", "extra_edges", "pin_gain", "pinned"))
-        generated = GeneratedTopology(
-            modes=gen.integer("modes", 1, minimum=1),
-            extra_edges=gen.integer("extra_edges", n_agents, minimum=0),
-            pin_gain=gen.number("pin_gain", 1.0, positive=True),
-            pinned=gen.integer("pinned", 1, minimum=1),
-        )
-        if generated.pinned > n_agents:
-            gen.fail(gen.key("pinned"), f"expected at most {n_agents} pinned agents (agents = {n_agents}), got {generated.pinned}")
-        if generated.modes > 64:
-            gen.fail(gen.key("modes"), f"expected at most 64 modes, got {generated.modes}")
-        names = [f"g{i + 1}" for i in range(generated.modes)]
-        n_modes = generated.modes
-
-    period = topo.number("period", positive=True) if topo.has("period") else None
-    times: tuple[float, ...] = ()
-    sequence: tuple[str, ...] = ()
-    if topo.has("switch_times") or topo.has("sequence"):
-        if period is not None:
-            topo.fail(topo.key("period"), "give either 'period' or 'switch_times' with 'sequence', not both")
-        if not (topo.has("switch_times") and topo.has("sequence")):
-            topo.fail(topo.path, "'switch_times' and 'sequence' go together")
-        times_array = topo.array("switch_times", ndim=1)
-        if np.any(times_array <= 0) or np.any(np.diff(times_array) <= 0):
-            topo.fail(topo.key("switch_times"), "expected strictly increasing times > 0 s")
-        raw_seq = topo.table["sequence"]
-        if not isinstance(raw_seq, list) or not all(isinstance(x, str) for x in raw_seq):
-            topo.fail(topo.key("sequence"), f"expected an array of graph names, got {_kind(raw_seq)}")
-        if len(raw_seq) != len(times_array) + 1:
-            topo.fail(
-                topo.key("sequence"),
-                f"expected {len(times_array) + 1} graph names (one more than switch_times), got {len(raw_seq)}",
-            )
-        for j, graph_name in enumerate(raw_seq):
-            if graph_name not in names:
-                topo.fail(f"{topo.key('sequence')}[{j}]", f"no graph named {graph_name!r} (graphs: {', '.join(names)})")
-        times, sequence = tuple(float(t) for t in times_array), tuple(raw_seq)
-    elif period is None and n_modes > 1:
-        topo.fail(topo.path, f"{n_modes} graphs need a switching rule: 'period' or 'switch_times' with 'sequence'")
-    return tuple(graphs), generated, period, times, sequence
-
-
-def _graph(source: str, item: Any, path: str, index: int, n_agents: int) -> GraphSpec:
-    graph = _Reader(source, item, path, ("name", "edges", "pinned"))
-    name = graph.string("name", f"g{index + 1}")
-
-    def agent(value: Any, key: str) -> int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
-            graph.fail(key, f"expected an agent number, got {_kind(value)}")
-        if not 1 <= value <= n_agents:
-            graph.fail(key, f"agent {int(value)} does not exist (agents are 1..{n_agents})")
-        return int(value) - 1
-
-    def weight(value: Any, key: str) -> float:
-        w = _number(graph, key, value)
-        if w <= 0:
-            graph.fail(key, f"expected a weight > 0, got {w}")
-        return w
-
-    if not graph.has("edges"):
-        graph.fail(graph.key("edges"), "missing (expected an array of [receiver, sender] or [receiver, sender, weight])")
-    raw_edges = graph.table["edges"]
-    if not isinstance(raw_edges, list):
-        graph.fail(graph.key("edges"), f"expected an array of edges, got {_kind(raw_edges)}")
-    edges: list[tuple[int, int, float]] = []
-    seen: set[tuple[int, int]] = set()
-    for e, edge in enumerate(raw_edges):
-        key = f"{graph.key('edges')}[{e}]"
-        if not isinstance(edge, list) or len(edge) not in (2, 3):
-            graph.fail(key, f"expected [receiver, sender] or [receiver, sender, weight], got {_kind(edge)}")
-        receiver = agent(edge[0], key)
-        sender = agent(edge[1], key)
-        if receiver == sender:
-            graph.fail(key, f"self-loop on agent {receiver + 1} (a_ii must be 0)")
-        if (receiver, sender) in seen:
-            graph.fail(key, f"duplicate edge [{receiver + 1}, {sender + 1}]")
-        seen.add((receiver, sender))
-        edges.append((receiver, sender, weight(edge[2], key) if len(edge) == 3 else 1.0))
-
-    if not graph.has("pinned"):
-        graph.fail(graph.key("pinned"), "missing (expected an array of agents, or of [agent, gain])")
-    raw_pins = graph.table["pinned"]
-    if not isinstance(raw_pins, list) or not raw_pins:
-        graph.fail(graph.key("pinned"), f"expected a non-empty array of agents or [agent, gain], got {_kind(raw_pins)}")
-    pins: list[tuple[int, float]] = []
-    for p, pin in enumerate(raw_pins):
-        key = f"{graph.key('pinned')}[{p}]"
-        if isinstance(pin, list):
-            if len(pin) != 2:
-                graph.fail(key, f"expected [agent, gain], got {_kind(pin)}")
-            pins.append((agent(pin[0], key), weight(pin[1], key)))
-        else:
-            pins.append((agent(pin, key), 1.0))
-        if [q for q, _ in pins].count(pins[-1][0]) > 1:
-            graph.fail(key, f"agent {pins[-1][0] + 1} is pinned twice")
-    return GraphSpec(name=name, edges=tuple(edges), pinning=tuple(pins))
-
-
-def _disturbance(top: _Reader, n_agents: int, axes: tuple[str, ...]):
-    dist = top.sub("disturbance", ("enabled", "W", "C", "xi0"))
-    enabled = dist.boolean("enabled", True)
-    W = dist.array("W", ndim=2) if dist.has("W") else np.array([[0.0, 2.0], [-2.0, 0.0]])
-    if W.ndim != 2 or W.shape[0] != W.shape[1] or W.shape[0] == 0:
-        dist.fail(dist.key("W"), f"expected a square (m, m) matrix, got shape {W.shape}")
-    m = W.shape[0]
-    if m > 16:
-        dist.fail(dist.key("W"), f"expected an exosystem order m <= 16, got {m}")
-    C = dist.array("C", ndim=1) if dist.has("C") else np.eye(m)[0]
-    if C.shape != (m,):
-        dist.fail(dist.key("C"), f"expected {m} entries to match W ({m}x{m}), got {C.shape[0]}")
-    xi0 = np.zeros((n_agents, len(axes), m))
-    if dist.has("xi0"):
-        value = dist.table["xi0"]
-        key = dist.key("xi0")
-        if isinstance(value, dict):
-            per_axis = _Reader(top.source, value, key, axes)
-            for a, axis in enumerate(axes):
-                if per_axis.has(axis):
-                    arr = per_axis.array(axis, ndim=(1, 2))
-                    if arr.shape not in ((m,), (n_agents, m)):
-                        per_axis.fail(per_axis.key(axis), f"expected shape ({m},) or ({n_agents}, {m}), got {arr.shape}")
-                    xi0[:, a, :] = arr
-        else:
-            arr = dist.array("xi0", ndim=(1, 3))
-            if arr.shape not in ((m,), (n_agents, len(axes), m)):
-                dist.fail(key, f"expected shape ({m},) or ({n_agents}, {len(axes)}, {m}) (agents, axes, m), got {arr.shape}")
-            xi0[...] = arr
-    elif enabled:
-        dist.fail(dist.key("xi0"), "missing (expected the exosystem's initial state; or set enabled = false)")
-    if not enabled:
-        xi0 = np.zeros_like(xi0)
-    W.setflags(write=False)
-    C.setflags(write=False)
-    xi0.setflags(write=False)
-    return W, C, xi0, enabled
-
-
-def _observer(top: _Reader, W: np.ndarray, C: np.ndarray):
-    obs = top.sub("observer", ("enabled", "K", "poles"))
-    enabled = obs.boolean("enabled", True)
-    m = W.shape[0]
-    if obs.has("K") and obs.has("poles"):
-        obs.fail(obs.key("poles"), "give either K or poles, not both")
-    poles = None
-    if obs.has("poles"):
-        raw = obs.array("poles", ndim=(1, 2))
-        if raw.ndim == 2:
-            if raw.shape[1] != 2:
-                obs.fail(obs.key("poles"), f"expected {m} numbers or [re, im] pairs, got shape {raw.shape}")
-            poles = raw[:, 0] + 1j * raw[:, 1]
-        else:
-            poles = raw.astype(complex)
-        if poles.shape != (m,):
-            obs.fail(obs.key("poles"), f"expected {m} poles to match W, got {poles.shape[0]}")
-        if not analysis.is_observable(W, C):
-            obs.fail(obs.key("poles"), "(W, C) is not observable, poles cannot be placed")
-        if len(set(np.round(poles, 12))) != m:
-            obs.fail(obs.key("poles"), "expected distinct poles (C has one output)")
-        if not np.allclose(np.sort_complex(poles), np.sort_complex(poles.conj())):
-            obs.fail(obs.key("poles"), "expected poles closed under complex conjugation")
-        try:
-            K = analysis.place_observer(W, C, poles)
-        except (ValueError, np.linalg.LinAlgError) as error:
-            obs.fail(obs.key("poles"), f"pole placement failed ({error})")
-    elif obs.has("K"):
-        K = obs.array("K", ndim=1)
-        if K.shape != (m,):
-            obs.fail(obs.key("K"), f"expected {m} entries to match W ({m}x{m}), got {K.shape[0]}")
-    elif enabled:
-        obs.fail(obs.key("K"), "missing (expected the observer gain K, or poles; or set enabled = false)")
-    else:
-        K = np.zeros(m)
-    if enabled and not analysis.is_observable(W, C):
-        top.fail("disturbance.C", "(W, C) is not observable: the observer (21) cannot converge")
-    K.setflags(write=False)
-    return enabled, K, poles
-
-
-def _plant(top: _Reader, base_dir: Path | None) -> PlantConfig:
-    plant = top.sub("plant", ("kind", "robot", "kv", "mass", "timestep", "contacts", "wind"))
-    defaults = PlantConfig()
-    robot = plant.string("robot", defaults.robot)
-    if robot not in ROBOT_MODELS:
-        if not robot.endswith(".xml"):
-            plant.fail(plant.key("robot"), f"expected {', '.join(ROBOT_MODELS)} or a path to an MJCF robot file (.xml), got {robot!r}")
-        path = Path(robot) if base_dir is None else Path(base_dir) / robot
-        if not path.is_file():
-            plant.fail(plant.key("robot"), f"model file {robot!r} does not exist (looked in {path.parent})")
-        robot = str(path.resolve())
-    config = PlantConfig(
-        kind=plant.string("kind", defaults.kind, choices=PLANT_KINDS),
-        robot=robot,
-        kv=plant.number("kv", defaults.kv, positive=True),
-        mass=plant.number("mass", defaults.mass, positive=True),
-        timestep=plant.number("timestep", defaults.timestep, positive=True),
-        contacts=plant.boolean("contacts", defaults.contacts),
-        wind=plant.string("wind", defaults.wind, choices=WIND_TARGETS),
+        ref = getattr(m.reference, axis) or schema.AxisReference()
+        offset = ref.offset
+        offsets.append(Uniform(float(offset.uniform[0]), float(offset.uniform[1]))
+                       if isinstance(offset, schema.UniformTable) else float(offset))
+        velocities.append(float(ref.velocity))
+        sines.append(tuple((float(t.amplitude), float(t.frequency), float(t.phase)) for t in ref.sines))
+    generated = None if d["generated"] is None else GeneratedTopology(*d["generated"])
+    plant = m.plant
+    poles = d["observer_poles"]
+    return Scenario(
+        name=m.name if m.name is not None else _safe_name(default_name),
+        source=source,
+        description=m.description,
+        seed=int(m.seed),
+        duration=float(m.duration),
+        transient=float(d["transient"]),
+        n_agents=int(m.agents),
+        axes=axes,
+        initial_positions=initial,
+        reference_offsets=tuple(offsets),
+        reference_velocities=tuple(velocities),
+        reference_sines=tuple(sines),
+        graphs=tuple(GraphSpec(name=name, edges=edges, pinning=pins) for name, edges, pins in d["graphs"]),
+        generated=generated,
+        switch_period=None if d["switch_period"] is None else float(d["switch_period"]),
+        switch_times=d["switch_times"],
+        switch_sequence=d["switch_sequence"],
+        gamma=float(m.controller.gamma),
+        control_period=float(m.controller.control_period),
+        disturbance=bool(d["disturbance"]),
+        W=_readonly(d["W"]),
+        C=_readonly(d["C"]),
+        xi0=_readonly(d["xi0"]),
+        observer=bool(d["observer"]),
+        K=_readonly(d["K"]),
+        observer_poles=None if poles is None else _readonly(poles),
+        plant=PlantConfig(kind=plant.kind, robot=plant.robot, kv=float(plant.kv), mass=float(plant.mass),
+                          timestep=float(plant.timestep), contacts=plant.contacts, wind=plant.wind),
+        settling_tolerance=float(m.metrics.settling_tolerance),
+        divergence_limit=float(m.metrics.divergence_limit),
+        regression={k: float(v) for k, v in m.regression.model_dump().items() if v is not None},
+        recording_rate=None if m.recording.rate is None else float(m.recording.rate),
+        intersample=m.controller.intersample,
+        source_bytes=source_bytes,
     )
-    if config.timestep < 1e-6 or config.timestep > 0.1:
-        plant.fail(plant.key("timestep"), f"expected a timestep in [1e-6, 0.1] s, got {config.timestep}")
-    return config
 
 
-_REGRESSION_KEYS = ("max_rms_after_transient", "max_settling_time", "max_disturbance_rms", "min_dobc_improvement")
+# ------------------------------------------------- back to the file format ---
 
 
-def _regression(top: _Reader) -> dict:
-    reg = top.sub("regression", _REGRESSION_KEYS)
-    return {key: reg.number(key, positive=True) for key in _REGRESSION_KEYS if reg.has(key)}
+def _is_finite_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)) \
+        and math.isfinite(float(value))
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays as Python values (anything else unchanged)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _value(value: Any) -> Any:
+    if isinstance(value, Uniform):
+        return {"uniform": [_plain(value.low), _plain(value.high)]}
+    return _plain(value)
+
+
+def _to_file(s: Scenario) -> dict:
+    """``s`` written back in the file format, for :meth:`Scenario.replace`."""
+    axes = list(s.axes) if isinstance(s.axes, (tuple, list)) else s.axes
+    data: dict[str, Any] = {
+        "name": s.name,
+        "description": s.description,
+        "seed": _plain(s.seed),
+        "duration": _plain(s.duration),
+        "transient": _plain(s.transient),
+        "agents": _plain(s.n_agents),
+        "axes": axes,
+        "initial": {"positions": _value(s.initial_positions)},
+    }
+    if isinstance(axes, list) and all(isinstance(a, str) for a in axes):
+        reference = {}
+        for a, axis in enumerate(axes):
+            table: dict[str, Any] = {}
+            if a < len(s.reference_offsets):
+                table["offset"] = _value(s.reference_offsets[a])
+            if a < len(s.reference_velocities):
+                table["velocity"] = _plain(s.reference_velocities[a])
+            if a < len(s.reference_sines):
+                table["sines"] = [{"amplitude": _plain(amp), "frequency": _plain(freq), "phase": _plain(phase)}
+                                  for amp, freq, phase in s.reference_sines[a]]
+            reference[axis] = table
+        data["reference"] = reference
+    topology: dict[str, Any] = {}
+    if s.generated is not None:
+        g = s.generated
+        topology["generate"] = {"modes": _plain(g.modes), "extra_edges": _plain(g.extra_edges),
+                                "pin_gain": _plain(g.pin_gain), "pinned": _plain(g.pinned)}
+    else:
+        topology["graphs"] = [
+            {"name": spec.name,
+             "edges": [[_plain(r) + 1, _plain(j) + 1, _plain(w)] for r, j, w in spec.edges],
+             "pinned": [[_plain(i) + 1, _plain(b)] for i, b in spec.pinning]}
+            for spec in s.graphs
+        ]
+    if s.switch_period is not None:
+        topology["period"] = _plain(s.switch_period)
+    if s.switch_sequence:
+        topology["switch_times"] = [_plain(t) for t in s.switch_times]
+        topology["sequence"] = list(s.switch_sequence)
+    data["topology"] = topology
+    data["controller"] = {"gamma": _plain(s.gamma), "control_period": _plain(s.control_period),
+                          "intersample": s.intersample}
+    data["disturbance"] = {"enabled": _plain(s.disturbance), "W": _plain(s.W), "C": _plain(s.C), "xi0": _plain(s.xi0)}
+    observer: dict[str, Any] = {"enabled": _plain(s.observer)}
+    if s.observer_poles is not None:
+        poles = np.asarray(s.observer_poles, dtype=complex)
+        observer["poles"] = [[float(p.real), float(p.imag)] for p in poles]
+    else:
+        observer["K"] = _plain(s.K)
+    data["observer"] = observer
+    p = s.plant
+    data["plant"] = {"kind": p.kind, "robot": p.robot, "kv": _plain(p.kv), "mass": _plain(p.mass),
+                     "timestep": _plain(p.timestep), "contacts": _plain(p.contacts), "wind": p.wind}
+    data["metrics"] = {"settling_tolerance": _plain(s.settling_tolerance), "divergence_limit": _plain(s.divergence_limit)}
+    if s.recording_rate is not None:
+        data["recording"] = {"rate": _plain(s.recording_rate)}
+    data["regression"] = {k: _plain(v) for k, v in dict(s.regression).items()}
+    return data
