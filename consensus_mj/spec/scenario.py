@@ -26,13 +26,12 @@ import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import ValidationError
 from pydantic_core import PydanticCustomError
 
-from ..model.exosystem import Exosystem
 from ..resources import bundled_scenario, bundled_scenario_names
 from . import schema
 from .schema import (
@@ -67,6 +66,10 @@ __all__ = [
     "ROBOT_MODELS",
     "WIND_TARGETS",
 ]
+
+if TYPE_CHECKING:  # scipy: imported only when a scenario builds its exosystem
+    from ..model.exosystem import Exosystem
+    from .setup import Setup
 
 
 class ScenarioError(ValueError):
@@ -216,7 +219,10 @@ class Scenario:
         return len(self.axes)
 
     @property
-    def exosystem(self) -> Exosystem:
+    def exosystem(self) -> "Exosystem":
+        """The exosystem (4) ``xi' = W xi``, ``d = C xi``."""
+        from ..model.exosystem import Exosystem  # scipy, lazily
+
         return Exosystem(self.W, self.C)
 
     def n_control_steps(self) -> int:

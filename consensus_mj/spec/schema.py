@@ -108,7 +108,7 @@ def fmt(value: float) -> str:
         return str(value)
     if isinstance(value, int):
         return str(value)
-    text = f"{value:.12g}"
+    text = f"{value:.6g}" if value != 0 and not 1e-3 <= abs(value) < 1e5 else f"{value:.12g}"
     return re.sub(r"e([+-])0*(\d)", lambda m: "e" + ("-" if m.group(1) == "-" else "") + m.group(2), text)
 
 

@@ -1,0 +1,280 @@
+"""Scenario validation (consensus_mj.spec): one class of hostile input per test."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+
+import numpy as np
+import pytest
+
+from consensus_mj.resources import scenarios_dir
+from consensus_mj.spec.scenario import (
+    PlantConfig,
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    parse_scenario,
+    scenario_json_schema,
+)
+
+BASE = (scenarios_dir() / "paper-case2-dobc.toml").read_text()
+
+
+def parse(old: str, new: str, **kwargs) -> Scenario:
+    assert old in BASE, old
+    return parse_scenario(BASE.replace(old, new, 1), source="t.toml", **kwargs)
+
+
+def refused(old: str, new: str, match: str) -> str:
+    with pytest.raises(ScenarioError, match=match) as info:
+        parse(old, new)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("t.toml: ") and "\x1b" not in message
+    return message
+
+
+def test_the_bundled_scenario_is_accepted_and_keeps_its_bytes(tmp_path):
+    path = tmp_path / "copy.toml"
+    path.write_bytes(BASE.encode())
+    s = load_scenario(path)
+    assert s.source_bytes == BASE.encode() and s.intersample == "hold"
+    assert not s.W.flags.writeable and not s.xi0.flags.writeable and not s.K.flags.writeable
+    assert parse("[controller]", '[controller]\nintersample = "model"').intersample == "model"
+    refused("[controller]", '[controller]\nintersample = "zoh"', r"controller.intersample: expected one of 'hold' or 'model'")
+
+
+# ------------------------------------------------------------ numbers ---
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ("duration = 60.0", "duration = 1e308", r"^t.toml: duration: expected a number <= 1e6, got 1e\+308$"),
+    ("duration = 60.0", "duration = nan", r"duration: expected a finite number, got nan"),
+    ("duration = 60.0", "duration = true", r"duration: expected a number, got a boolean"),
+    ("duration = 60.0", 'duration = "60"', r"duration: expected a number, got a string"),
+    ("control_period = 0.01", "control_period = 1e-9", r"controller.control_period: expected a number >= 1e-5"),
+    ("control_period = 0.01", "control_period = 2.0", r"controller.control_period: expected a number <= 1"),
+    ("gamma = 2.0", "gamma = 1e7", r"controller.gamma: expected a number <= 1e6"),
+    ("kv = 200.0", "kv = -inf", r"plant.kv: expected a finite number"),
+    ("mass = 1.0", "mass = 0", r"plant.mass: expected a number > 0"),
+    ("timestep = 0.002", "timestep = 1e-9", r"plant.timestep: expected a timestep in \[1e-6, 0.1\] s"),
+    ("timestep = 0.002", "timestep = 0.5", r"plant.timestep: expected a number <= 0.1"),
+    ("offset = { uniform = [0.0, 5.0] }", "offset = 1e7", r"reference.x.offset: expected a number <= 1e6"),
+    ("offset = { uniform = [0.0, 5.0] }", "offset = { uniform = [0.0, 5e9] }", r"reference.x.offset.uniform\[1\]: expected a number <= 1e6"),
+    ("positions = { uniform = [0.0, 5.0] }", "positions = [[0, 1], [2, 3], [4, 5], [6, 1e9]]", r"initial.positions\[3\]\[1\]: expected a number in \[-1e6, 1e6\]"),
+    ("{ amplitude = 1.0, frequency = 1.0 },", "{ amplitude = -1e7, frequency = 1.0 },", r"reference.x.sines\[0\].amplitude: expected a number >= -1e6"),
+    ("{ amplitude = 1.0, frequency = 1.0 },", "{ amplitude = 1.0, frequency = 1e5 },", r"reference.x.sines\[0\].frequency: expected a number <= 10000"),
+    ("{ amplitude = 1.0, frequency = 1.0 },", "{ amplitude = 1.0, frequency = -1.0 },", r"reference.x.sines\[0\].frequency: expected a number >= 0"),
+    ("settling_tolerance = 0.05", "settling_tolerance = 1e10", r"metrics.settling_tolerance: expected a number <= 1e9"),
+    ("settling_tolerance = 0.05", "divergence_limit = 0.0", r"metrics.divergence_limit: expected a number > 0"),
+    ("max_settling_time = 37.1", "max_settling_time = inf", r"regression.max_settling_time: expected a finite number"),
+    ("max_settling_time = 37.1", "max_settling_time = -1.0", r"regression.max_settling_time: expected a number > 0"),
+    ("W = [[0.0, 2.0], [-2.0, 0.0]]", "W = [[0.0, 2e7], [-2.0, 0.0]]", r"disturbance.W\[0\]\[1\]: expected a number in"),
+    ("[1, 2], [1, 4]", "[1, 2, nan], [1, 4]", r"topology.graphs\[0\].edges\[0\]\[2\]: expected a finite number, got nan"),
+    ("[1, 2], [1, 4]", "[1, 2, 1e300], [1, 4]", r"topology.graphs\[0\].edges\[0\]\[2\]: expected a weight in \(0, 1e6\]"),
+    ("[1, 2], [1, 4]", "[1.0, 2], [1, 4]", r"topology.graphs\[0\].edges\[0\]\[0\]: expected an agent number"),
+    ("pinned = [3]", "pinned = [[3, -1.0]]", r"topology.graphs\[0\].pinned\[0\]\[1\]: expected a weight"),
+    ("seed = 1", "seed = 1.5", r"seed: expected an integer, got a number \(1.5\)"),
+    ("seed = 1", "seed = -1", r"seed: expected an integer >= 0"),
+    ("agents = 4", "agents = 2001", r"agents: expected an integer <= 2000"),
+])
+def test_numbers_are_finite_and_in_range(old, new, match):
+    refused(old, new, match)
+
+
+# -------------------------------------------------------------- timing ---
+
+
+def test_switching_and_timing_rules():
+    refused("period = 5.0", "period = 1e-300", r"topology.period: expected a period >= controller.control_period = 0.01 s")
+    refused("period = 5.0", "switch_times = [1e300]\nsequence = [\"a\", \"b\"]", r"topology.switch_times\[0\]: expected a number <= 1e6")
+    refused("period = 5.0", "switch_times = [70.0]\nsequence = [\"a\", \"b\"]", r"topology.switch_times\[0\]: expected a time < duration = 60 s")
+    refused("period = 5.0", "switch_times = [2.0, 1.0]\nsequence = [\"a\", \"b\", \"c\"]", r"topology.switch_times\[1\]: expected strictly increasing")
+    refused("period = 5.0", "switch_times = [1.0]\nsequence = [\"a\", \"q\"]", r"topology.sequence\[1\]: no graph named 'q'")
+    refused("period = 5.0", "", r"topology: 4 graphs need a switching rule")
+    text = BASE.replace("duration = 60.0", "duration = 1e5").replace("period = 5.0", "period = 0.05")
+    with pytest.raises(ScenarioError, match=r"topology.period: expected at most 1000000 switches in the run"):
+        parse_scenario(text, source="t.toml")
+    refused("duration = 60.0", "duration = 60.005", r"duration: expected a whole number of control periods")
+    text = BASE.replace("duration = 60.0", "duration = 1000.0").replace("control_period = 0.01", "control_period = 1e-5")
+    with pytest.raises(ScenarioError, match=r"controller.control_period: 1e\+08 control steps .* is more than 5e7"):
+        parse_scenario(text, source="t.toml")
+    refused("transient = 30.0", "transient = 60.0", r"transient: expected a time in \[0, duration = 60\) s")
+    refused("[metrics]", "[recording]\nrate = 30.0\n[metrics]", r"recording.rate: expected the control rate 100 Hz divided by a whole number, got 30 Hz")
+
+
+def test_memory_estimate_is_refused_before_allocating():
+    text = BASE.replace("agents = 4", "agents = 2000").replace("duration = 60.0", "duration = 1e5")
+    text = text.replace("period = 5.0", "period = 50.0").replace("control_period = 0.01", "control_period = 0.002")
+    with pytest.raises(ScenarioError, match=r"duration: the recorded arrays would take .* GiB \(limit 8 GiB\)"):
+        parse_scenario(text, source="t.toml")
+
+
+def test_replace_runs_the_same_validation():
+    s = load_scenario("paper-case2-dobc")
+    for value, match in [(1e308, r"duration: expected a number <= 1e6"), (float("nan"), r"duration: expected a finite number"),
+                         ("10", r"duration: expected a number, got a string"), (-1.0, r"duration: expected a number > 0")]:
+        with pytest.raises(ScenarioError, match=r"^paper-case2-dobc.toml: " + match):
+            s.replace(duration=value)
+    assert s.replace(duration=10.0).transient == pytest.approx(5.0)
+    assert s.replace(duration=10.0, transient=1.0).transient == 1.0
+    with pytest.raises(ScenarioError, match=r"seed: expected an integer >= 0"):
+        s.replace(seed=-3)
+    with pytest.raises(ScenarioError, match=r"controller.control_period: expected an integer multiple of plant.timestep = 0.003 s"):
+        s.replace(plant=PlantConfig(kind="mujoco", timestep=0.003))
+    with pytest.raises(ScenarioError, match=r"topology.period: expected a period >= controller.control_period"):
+        s.replace(switch_period=1e-9)
+    with pytest.raises(ScenarioError, match=r"controller.gamma: expected a finite number"):
+        s.replace(gamma=float("inf"))
+    assert s.replace(observer=False).observer is False
+    same = s.replace(seed=s.seed)
+    assert same.graphs == s.graphs and same.reference_offsets == s.reference_offsets and same.plant == s.plant
+    np.testing.assert_array_equal(same.xi0, s.xi0)
+
+
+# -------------------------------------------------------- shapes, sizes ---
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ("W = [[0.0, 2.0], [-2.0, 0.0]]", "W = [" + ", ".join(["[" + ", ".join(["0.0"] * 17) + "]"] * 17) + "]", r"disturbance.W: expected an exosystem order m <= 16"),
+    ("{ amplitude = 1.0, frequency = 1.0 },", "{ amplitude = 1.0, frequency = 1.0 }, " * 65, r"reference.x.sines: expected at most 64 entries"),
+])
+def test_sizes_are_bounded(old, new, match):
+    refused(old, new, match)
+
+
+def test_generated_topology_is_bounded():
+    text = BASE.replace("period = 5.0", "generate = { modes = 65 }")
+    text = re.sub(r"\[\[topology.graphs\]\]\n(name = .*\n)(edges = .*\n)(pinned = .*\n)", "", text)
+    with pytest.raises(ScenarioError, match=r"topology.generate.modes: expected an integer <= 64"):
+        parse_scenario(text, source="t.toml")
+    with pytest.raises(ScenarioError, match=r"topology.generate.extra_edges: expected at most agents \(agents - 1\) = 12"):
+        parse_scenario(text.replace("modes = 65", "modes = 1, extra_edges = 13"), source="t.toml")
+    with pytest.raises(ScenarioError, match=r"topology.generate.pinned: expected at most 4 pinned agents"):
+        parse_scenario(text.replace("modes = 65", "modes = 1, pinned = 5"), source="t.toml")
+
+
+def test_graph_rules():
+    refused("[4, 3]]\npinned = [3]", "[4, 4]]\npinned = [3]", r"topology.graphs\[0\].edges\[4\]: self-loop on agent 4")
+    refused("[4, 3]]\npinned = [3]", "[4, 3], [4, 3]]\npinned = [3]", r"topology.graphs\[0\].edges\[5\]: duplicate edge \[4, 3\]")
+    refused("[4, 3]]\npinned = [3]", "[4, 3]]\npinned = [3, 3]", r"topology.graphs\[0\].pinned\[1\]: agent 3 is pinned twice")
+    refused("[4, 3]]\npinned = [3]", "[4, 3]]\npinned = [9]", r"topology.graphs\[0\].pinned\[0\]: agent 9 does not exist \(agents are 1..4\)")
+    refused('name = "b"', 'name = "a"', r"topology.graphs\[1\].name: duplicate graph name 'a'")
+    refused('name = "b"', 'name = "../b"', r"topology.graphs\[1\].name: expected a name matching")
+
+
+# ---------------------------------------------------------- observer ---
+
+
+def test_observer_rules():
+    refused("K = [-3.0, 1.0]", "K = [-3.0, 1.0]\npoles = [-1.0, -2.0]", r"observer.poles: give either K or poles")
+    refused("K = [-3.0, 1.0]", "poles = [-1.0, -1.0]", r"observer.poles: expected distinct poles")
+    refused("K = [-3.0, 1.0]", "poles = [[-1.0, 1.0], [-1.0, 2.0]]", r"observer.poles: expected poles closed under complex conjugation")
+    refused("C = [1.0, 0.0]", "C = [0.0, 0.0]", r"disturbance.C: \(W, C\) is not observable")
+    np.testing.assert_allclose(parse("K = [-3.0, 1.0]", "poles = [-1.0, -2.0]").K, [-3.0, 1.0], atol=1e-9)
+
+
+# ----------------------------------------------------- names and text ---
+
+
+@pytest.mark.parametrize("name", ["../../evil", "/abs/path", "..", "a" * 5000, "a\u0000b", "\u001b[31mred", "", "x y"])
+def test_unsafe_names_are_refused(name):
+    escaped = json.dumps(name)
+    message = refused('name = "paper-case2-dobc"', f"name = {escaped}", r"^t.toml: name: expected ")
+    assert len(message) < 300
+
+
+def test_description_is_plain_bounded_text():
+    refused('description = "', 'description = "\\u001b[2J', r"description: expected text without control characters .* got \\x1b")
+    refused('description = "', 'description = "\\u0007', r"description: expected text without control characters")
+    refused('description = "', 'description = "' + "x" * 10_001, r"description: expected at most 10000 characters")
+    assert "\n" in parse('description = "', 'description = "two\\nlines\\t').description
+
+
+def test_default_name_is_made_safe():
+    text = BASE.replace('name = "paper-case2-dobc"\n', "")
+    assert parse_scenario(text, source="t.toml", default_name="my run (1)").name == "my_run__1_"
+    assert parse_scenario(text, source="t.toml", default_name="..").name.startswith("scenario")
+
+
+# -------------------------------------------------------- nesting, TOML ---
+
+
+def test_deep_nesting_is_one_line():
+    for text in ["x = " + "[" * 5000, "x = " + "[" * 5000 + "]" * 5000, "x = " + "{a = " * 3000 + "1" + "}" * 3000]:
+        with pytest.raises(ScenarioError, match=r"^t.toml: invalid TOML") as info:
+            parse_scenario(text, source="t.toml")
+        assert "\n" not in str(info.value)
+    refused("duration = 60.0", "duration = [[[[[1.0]]]]]", r"duration\[0\]\[0\]\[0\]\[0\]: expected tables and arrays nested at most 6 deep")
+    refused("W = [[0.0, 2.0], [-2.0, 0.0]]", "W = [[[0.0]]]", r"disturbance.W\[0\]\[0\]: expected a 2-D numeric array, got arrays nested deeper")
+
+
+# --------------------------------------------------------------- files ---
+
+
+def test_file_types_are_checked_before_reading(tmp_path):
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ScenarioError, match=r"^fifo.toml: cannot read file \(a FIFO, expected a regular file\)$"):
+        load_scenario(fifo)
+    zero = tmp_path / "zero.toml"
+    zero.symlink_to("/dev/zero")
+    with pytest.raises(ScenarioError, match=r"^zero.toml: cannot read file \(a character device"):
+        load_scenario(zero)
+    folder = tmp_path / "dir.toml"
+    folder.mkdir()
+    with pytest.raises(ScenarioError, match=r"^dir.toml: cannot read file \(a directory"):
+        load_scenario(folder)
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as handle:
+        handle.truncate(16 * 2**20 + 1)
+    with pytest.raises(ScenarioError, match=r"^big.toml: cannot read file \(16777217 bytes, more than 16 MiB\)$"):
+        load_scenario(big)
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(BASE.encode() + b"\xff")
+    with pytest.raises(ScenarioError, match=r"^bin.toml: cannot read file \(not UTF-8"):
+        load_scenario(binary)
+
+
+def test_robot_model_must_be_a_small_regular_xml_file(tmp_path):
+    def load(robot: str) -> Scenario:
+        path = tmp_path / "r.toml"
+        path.write_text(BASE.replace('robot = "point_mass"', f'robot = "{robot}"'))
+        return load_scenario(path)
+
+    with pytest.raises(ScenarioError, match=r"r.toml: plant.robot: model file 'nope.xml' does not exist \(looked in"):
+        load("nope.xml")
+    with pytest.raises(ScenarioError, match=r"plant.robot: expected point_mass, planar or a path to an MJCF robot file \(.xml\)"):
+        load("robot.txt")
+    (tmp_path / "dir.xml").mkdir()
+    with pytest.raises(ScenarioError, match=r"plant.robot: model file 'dir.xml' is not a regular file"):
+        load("dir.xml")
+    (tmp_path / "zero.xml").symlink_to("/dev/zero")
+    with pytest.raises(ScenarioError, match=r"plant.robot: model file 'zero.xml' is not a regular file"):
+        load("zero.xml")
+    with open(tmp_path / "big.xml", "wb") as handle:
+        handle.truncate(16 * 2**20 + 1)
+    with pytest.raises(ScenarioError, match=r"plant.robot: model file 'big.xml' is .* more than 16 MiB"):
+        load("big.xml")
+    (tmp_path / "ok.xml").write_text("<mujoco/>")
+    assert load("ok.xml").plant.robot == str((tmp_path / "ok.xml").resolve())
+
+
+# -------------------------------------------------------------- schema ---
+
+
+def test_json_schema_is_valid_and_strict():
+    schema = json.loads(json.dumps(scenario_json_schema()))
+    assert schema["$schema"].startswith("https://json-schema.org/")
+    assert schema["additionalProperties"] is False and schema["type"] == "object"
+    controller = schema["$defs"]["Controller"]
+    assert controller["additionalProperties"] is False
+    assert "gamma" in controller["required"] and "controller" in schema["required"]
+    assert schema["properties"]["controller"] == {"$ref": "#/$defs/Controller"}
+    assert "[s]" in schema["properties"]["duration"]["description"]
+    assert schema["properties"]["duration"]["maximum"] == 1e6
+    assert controller["properties"]["control_period"]["minimum"] == 1e-5
+    for name, table in schema["$defs"].items():
+        if table.get("type") == "object":
+            assert table.get("additionalProperties") is False, name
