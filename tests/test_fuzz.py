@@ -2,7 +2,9 @@
 
 A property-based test (hypothesis) draws at least 500 malformed files per
 run from a catalogue of mutations of a valid scenario; each mutation is
-built to be invalid, so any run that does not refuse it is a bug.
+built to be invalid, so any run that does not refuse it is a bug. Besides
+wrong contents it covers wrong files: directories, FIFOs (must not hang),
+symlinks to /dev/zero (must not be read) and oversized files.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
+import os
+import re
 import tempfile
 import tomllib
 from pathlib import Path
@@ -24,7 +28,32 @@ from tomlw import dumps
 BASE = tomllib.loads((scenarios_dir() / "paper-case2-dobc.toml").read_text())
 BASE["plant"]["kind"] = "ideal"
 BASE["duration"], BASE["transient"] = 2.0, 1.0
-EXECUTED = {"cases": 0, "kinds": set()}
+KINDS = [
+    "wrong_type", "missing", "unknown_key", "non_finite", "huge", "empty_graph", "duplicate_edge", "self_loop",
+    "bad_weight", "non_observable", "non_hurwitz", "unreachable", "gamma_above_bound", "bad_ratio", "invalid_toml",
+    "not_utf8", "directory", "missing_model", "bad_model", "agent_out_of_range", "bad_timing", "bad_shape",
+    "bad_switching", "bad_axes", "bad_uniform",
+    # hardening: ranges, names, text, nesting, file types
+    "out_of_range", "unsafe_name", "unsafe_graph_name", "control_chars", "huge_switch_times", "tiny_period",
+    "deep_nesting", "non_finite_weight", "fifo", "devzero", "oversized",
+]
+NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}"
+GRAPH_NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}"
+BIG = 1e6
+# Valid range (low, high, low inclusive) of every numeric key; BASE has duration 2 s, control period 0.01 s.
+RANGES = {
+    ("duration",): (0.0, 1e6, False), ("transient",): (0.0, 2.0, True), ("controller", "gamma"): (0.0, 1e6, False),
+    ("controller", "control_period"): (1e-5, 1.0, True), ("topology", "period"): (0.01, 1e6, True),
+    ("plant", "kv"): (0.0, 1e6, False), ("plant", "mass"): (0.0, 1e6, False), ("plant", "timestep"): (1e-6, 0.1, True),
+    ("metrics", "settling_tolerance"): (0.0, 1e9, False), ("metrics", "divergence_limit"): (0.0, 1e9, False),
+    ("regression", "max_rms_after_transient"): (0.0, 1e9, False), ("regression", "max_settling_time"): (0.0, 1e9, False),
+    ("recording", "rate"): (0.0, 1e5, False), ("reference", "x", "velocity"): (-BIG, BIG, True),
+    ("reference", "x", "offset"): (-BIG, BIG, True),
+}
+ARRAY_ENTRIES = [
+    ("disturbance", "W", 0, 1), ("disturbance", "C", 0), ("observer", "K", 1), ("disturbance", "xi0", "x", 0),
+]
+CONTROL = [chr(c) for c in list(range(0, 9)) + list(range(11, 32)) + [127]] + ["\x1b[31m", "\x1b]0;title\x07", "\u2028"]
 
 NUMERIC_KEYS = [
     ("duration",), ("transient",), ("controller", "gamma"), ("controller", "control_period"), ("topology", "period"),
@@ -64,12 +93,7 @@ junk = st.one_of(st.text(max_size=5), st.booleans(), st.lists(st.integers(), max
 def hostile(draw):
     """(kind, file bytes or None for a directory, extra files) of an invalid scenario."""
     data = copy.deepcopy(BASE)
-    kind = draw(st.sampled_from([
-        "wrong_type", "missing", "unknown_key", "non_finite", "huge", "empty_graph", "duplicate_edge", "self_loop",
-        "bad_weight", "non_observable", "non_hurwitz", "unreachable", "gamma_above_bound", "bad_ratio", "invalid_toml",
-        "not_utf8", "directory", "missing_model", "bad_model", "agent_out_of_range", "bad_timing", "bad_shape",
-        "bad_switching", "bad_axes", "bad_uniform",
-    ]))
+    kind = draw(st.sampled_from(KINDS))
     extra = {}
     if kind == "wrong_type":
         group = draw(st.sampled_from(["number", "string", "bool", "agents"]))
@@ -144,8 +168,61 @@ def hostile(draw):
         return kind, "\n".join(lines[:at] + [bad] + lines[at:]).encode(), extra
     elif kind == "not_utf8":
         return kind, dumps(data).encode() + draw(st.sampled_from([b"\xff\xfe", b"\x80", b"\xc3\x28"])), extra
-    elif kind == "directory":
-        return kind, None, extra
+    elif kind in ("directory", "fifo", "devzero", "oversized"):
+        return kind, kind, extra
+    elif kind == "out_of_range":
+        key = draw(st.sampled_from(sorted(RANGES)))
+        low, high, inclusive = RANGES[key]
+        below = st.floats(max_value=low, exclude_max=inclusive, min_value=-1e308)
+        above = st.floats(min_value=high, exclude_min=True, max_value=1e308)
+        if draw(st.integers(0, 3)) == 0:  # an entry of an array instead
+            path = draw(st.sampled_from(ARRAY_ENTRIES))
+            node = data
+            for step in path[:-1]:
+                node = node[step]
+            node[path[-1]] = draw(st.one_of(st.floats(1.0000001e6, 1e308), st.floats(-1e308, -1.0000001e6)))
+        else:
+            put(data, key, draw(st.one_of(below, above)))
+    elif kind == "unsafe_name":
+        data["name"] = draw(st.one_of(
+            st.sampled_from(["../../evil", "/abs/path", "..", ".", "a" * 5000, "a\x00b", "\x1b[31mred", "", "-rf", "a/b", "C:\\x"]),
+            st.text(max_size=120).filter(lambda v: re.fullmatch(NAME_PATTERN, v) is None),
+        ))
+    elif kind == "unsafe_graph_name":
+        graph(data, draw(st.integers(0, 3)))["name"] = draw(st.one_of(
+            st.sampled_from(["../a", "a" * 65, "", "\x1b[2J", "a b"]),
+            st.text(max_size=80).filter(lambda v: re.fullmatch(GRAPH_NAME_PATTERN, v) is None),
+        ))
+    elif kind == "control_chars":
+        text = draw(st.text(max_size=10)) + draw(st.sampled_from(CONTROL)) + draw(st.text(max_size=10))
+        data["description"] = text.replace("\r\n", "\x00")
+    elif kind == "huge_switch_times":
+        del data["topology"]["period"]
+        data["topology"]["switch_times"] = [draw(st.one_of(st.floats(2.0, 1e308), st.just(float("inf")), st.just(float("nan"))))]
+        data["topology"]["sequence"] = ["a", "b"]
+    elif kind == "tiny_period":
+        data["topology"]["period"] = draw(st.one_of(st.floats(1e-300, 0.0099), st.just(5e-324)))
+    elif kind == "deep_nesting":
+        depth = draw(st.integers(4, 5000))
+        closed = draw(st.booleans())
+        where = draw(st.sampled_from(["top", "W", "edges"]))
+        nested = "[" * depth + ("1.0" + "]" * depth if closed else "")
+        text = dumps(data)
+        if where == "top":
+            text = f"deep = {nested}\n" + text
+        elif where == "W":
+            text = re.sub(r'"W" = .*', lambda m: f'"W" = {nested}', text, count=1)
+        else:
+            text = re.sub(r'"edges" = .*', lambda m: f'"edges" = [{nested}]', text, count=1)
+        return kind, text.encode(), extra
+    elif kind == "non_finite_weight":
+        g = graph(data, draw(st.integers(0, 3)))
+        bad = draw(st.one_of(st.sampled_from([float("nan"), float("inf"), float("-inf")]), st.floats(1.0000001e6, 1e308)))
+        if draw(st.booleans()):
+            e = draw(st.integers(0, len(g["edges"]) - 1))
+            g["edges"][e] = g["edges"][e][:2] + [bad]
+        else:
+            g["pinned"] = [[g["pinned"][0], bad]]
     elif kind == "missing_model":
         data["plant"]["kind"] = draw(st.sampled_from(["ideal", "mujoco"]))
         data["plant"]["robot"] = draw(st.text("abcxyz_", min_size=1, max_size=8)) + ".xml"
@@ -205,32 +282,49 @@ def hostile(draw):
     return kind, dumps(data).encode(), extra
 
 
-@given(hostile())
-@settings(max_examples=520, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-def test_hostile_scenarios_are_refused_in_one_line(case):
-    kind, content, extra = case
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        path = tmp / "hostile.toml"
-        if content is None:
-            path.mkdir()
-        else:
-            path.write_bytes(content)
-        for name, data in extra.items():
-            (tmp / name).write_bytes(data)
-        out = tmp / "out"
-        err = io.StringIO()
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            code = main(["run", str(path), "--out", str(out)])
-        message = err.getvalue()
-        assert code == 2, (kind, message)
-        assert message.count("\n") == 1 and message.endswith("\n"), (kind, message)
-        assert "Traceback" not in message and "hostile.toml" in message, (kind, message)
-        assert not out.exists(), kind
-    EXECUTED["cases"] += 1
-    EXECUTED["kinds"].add(kind)
+def _write(path, content):
+    """Put the hostile input at ``path``: bytes, or a special kind of file."""
+    if content == "directory":
+        path.mkdir()
+    elif content == "fifo":
+        os.mkfifo(path)
+    elif content == "devzero":
+        path.symlink_to("/dev/zero")
+    elif content == "oversized":
+        with open(path, "wb") as handle:  # sparse: 16 MiB + 1 without writing it
+            handle.truncate(16 * 2**20 + 1)
+    else:
+        path.write_bytes(content)
 
 
-def test_fuzzing_ran_at_least_500_cases_of_every_kind():
-    assert EXECUTED["cases"] >= 500
-    assert len(EXECUTED["kinds"]) == 25
+def test_hostile_scenarios_are_refused_in_one_line():
+    """At least 500 hostile files, every kind among them, each refused in one line."""
+    executed = {"cases": 0, "kinds": set()}
+
+    @given(hostile())
+    @settings(max_examples=560, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
+    def refused_in_one_line(case):
+        kind, content, extra = case
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            path = tmp / "hostile.toml"
+            _write(path, content)
+            for name, data in extra.items():
+                (tmp / name).write_bytes(data)
+            out = tmp / "out"
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = main(["run", str(path), "--out", str(out)])
+            message = err.getvalue()
+            assert code == 2, (kind, message)
+            assert message.count("\n") == 1 and message.endswith("\n"), (kind, message)
+            assert "Traceback" not in message and "hostile.toml" in message, (kind, message)
+            assert "\x1b" not in message and "\x00" not in message and len(message) < 2000, (kind, message)
+            assert not out.exists(), kind
+        executed["cases"] += 1
+        executed["kinds"].add(kind)
+
+    refused_in_one_line()
+    assert executed["cases"] >= 500
+    assert executed["kinds"] == set(KINDS), set(KINDS) - executed["kinds"]
