@@ -17,6 +17,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import resource
@@ -30,12 +31,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from consensus_mj import load_scenario
-from consensus_mj.analysis import analyze_setup
-from consensus_mj.api import make_plant
-from consensus_mj.cli import run_metrics
-from consensus_mj.loop import run_loop
-from consensus_mj.recording import write_recording
+from consensus_mj.io.recording import write_recording
+from consensus_mj.sim.pipeline import execute, make_plant, prepare
 
 # (team size, bundled scenario, simulated seconds per repeat)
 CASES = [(4, "paper-case2-dobc", 60.0), (100, "swarm-100", 20.0), (1000, "swarm-1000", 6.0)]
@@ -57,18 +54,16 @@ def bare_steps(model: mujoco.MjModel, steps: int, *, wind_bodies: int = 0) -> fl
     return time.perf_counter() - started
 
 
-def full_run(setup, out: Path) -> tuple[float, float, int]:
-    """(loop seconds, recording seconds, physics steps) of one closed-loop run."""
-    plant = make_plant(setup, "mujoco")  # builds and compiles the team (not timed)
-    result = run_loop(setup, plant, dobc=True)
+def full_run(prepared, out: Path) -> tuple[float, float, int]:
+    """(loop seconds, recording seconds, physics steps) of one closed-loop run through the pipeline."""
+    plant = make_plant(prepared.setup, "mujoco")  # builds and compiles the team (not timed)
+    result = execute(prepared, plant=plant)
     if result.status != "ok":
-        raise RuntimeError(f"benchmark run ended {result.status}: {result.events[-1]}")
-    report = analyze_setup(setup)  # cached eigenvalues: cheap after the first call
-    metrics = run_metrics(setup, result)
+        raise RuntimeError(f"benchmark run ended {result.status}: {result.events[-1].text}")
     out.mkdir(parents=True)
     started = time.perf_counter()
-    write_recording(out / "recording.rrd", [("", "DOBC", setup, result, report, metrics)])
-    return result.wall_time_s, time.perf_counter() - started, result.physics_steps
+    write_recording(out / "recording.rrd", prepared, [("", "DOBC", result)])
+    return result.metrics.wall_time_s, time.perf_counter() - started, result.metrics.physics_steps
 
 
 def peak_memory_of_a_60s_1000_robot_run() -> float:
@@ -91,15 +86,14 @@ def main() -> int:
 
     rows = []
     for n, name, seconds in CASES:
-        scenario = load_scenario(name)
-        scenario = scenario.replace(duration=seconds / (4 if args.quick else 1))
-        setup = scenario.realize()
-        qfrc = scenario.replace(plant=type(scenario.plant)(**{**scenario.plant.__dict__, "wind": "qfrc_applied"})).realize()
+        prepared = prepare(name, duration=seconds / (4 if args.quick else 1))
+        scenario, setup = prepared.scenario, prepared.setup
+        qfrc = prepare(scenario.replace(plant=dataclasses.replace(scenario.plant, wind="qfrc_applied")))
         model = make_plant(setup, "mujoco").model  # built once; every run compiles the same MJCF
         bare, bare_wind, loop, record, loop_q, steps = [], [], [], [], [], 0
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(repeats):
-                loop_s, record_s, steps = full_run(setup, Path(tmp) / f"r{r}")
+                loop_s, record_s, steps = full_run(prepared, Path(tmp) / f"r{r}")
                 bare.append(bare_steps(model, steps))
                 bare_wind.append(bare_steps(model, steps, wind_bodies=n))
                 loop_q.append(full_run(qfrc, Path(tmp) / f"q{r}")[0])

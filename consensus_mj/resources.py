@@ -3,22 +3,25 @@
 They live at the top of the repository (``scenarios/``, ``models/``) and are
 installed inside the package as ``consensus_mj/scenarios`` and
 ``consensus_mj/models`` (see ``pyproject.toml``), so a wheel and an editable
-checkout find them the same way: through :mod:`importlib.resources`.
+checkout find them the same way: through the import system (:mod:`importlib`).
 """
 
 from __future__ import annotations
 
-from importlib import resources
+import importlib.util
 from pathlib import Path
 
 __all__ = ["scenarios_dir", "models_dir", "bundled_scenario", "bundled_scenario_names"]
 
 
 def _data_dir(name: str) -> Path:
-    try:
-        return Path(str(resources.files(f"consensus_mj.{name}")))
-    except ModuleNotFoundError:  # a source tree used without installing it
-        return Path(__file__).resolve().parent.parent / name
+    # Data-only packages without __init__.py (namespace packages): their
+    # directory is the spec's search location, in a wheel and in an editable
+    # install alike (importlib.resources.files gives a MultiplexedPath for them).
+    spec = importlib.util.find_spec(f"consensus_mj.{name}")
+    if spec is not None and spec.submodule_search_locations:
+        return Path(list(spec.submodule_search_locations)[0])
+    return Path(__file__).resolve().parent.parent / name  # a source tree used without installing it
 
 
 def scenarios_dir() -> Path:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,8 @@ import pytest
 from consensus_mj import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
+# Tests never read or write a user cache (sim/eigenstore.py); tests that want one set their own.
+os.environ["CONSENSUS_MJ_CACHE_DIR"] = "off"
 
 
 @pytest.fixture(scope="session")

@@ -102,13 +102,22 @@ def test_bad_scenario_gives_one_line_and_exit_2(tmp_path, capsys, label, change,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("change", [("gamma = 2.0", "gamma = 20.0"), ("K = [-3.0, 1.0]", "K = [3.0, 1.0]")])
-def test_allow_unproven_runs_refused_gains(tmp_path, change):
+@pytest.mark.parametrize(
+    "change, duration, code, status",
+    [
+        (("gamma = 2.0", "gamma = 20.0"), "1", 0, "ok"),  # unstable, but 1 s is too short to leave the 1000 m limit
+        (("gamma = 2.0", "gamma = 60.0"), "60", 3, "diverged"),
+        (("K = [-3.0, 1.0]", "K = [3.0, 1.0]"), "1", 0, "ok"),
+    ],
+)
+def test_allow_unproven_runs_refused_gains(tmp_path, change, duration, code, status):
     path = tmp_path / "paper.toml"
     path.write_text(BASE.replace(*change, 1))
-    code = main(["run", str(path), "--plant", "ideal", "--duration", "1", "--allow-unproven", "--out", str(tmp_path / "o")])
-    assert code in (0, 3)
-    assert (tmp_path / "o" / "metrics.json").exists()
+    out = tmp_path / "o"
+    assert main(["run", str(path), "--plant", "ideal", "--duration", duration, "--allow-unproven", "--no-record", "--out", str(out)]) == code
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == status
+    assert metrics["events"][0]["kind"] == "unproven"
 
 
 def test_missing_file_and_unknown_name(tmp_path):

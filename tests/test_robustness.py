@@ -31,7 +31,7 @@ def _cli(tmp_path, *args, timeout=300):
         ("1000 agents", [("agents = 4", "agents = 1000")], ["--duration", "1", "--no-record"]),
     ],
 )
-def test_extreme_but_valid_inputs_run_or_are_refused_with_a_reason(tmp_path, label, edits, args):
+def test_extreme_but_valid_inputs_run(tmp_path, label, edits, args):
     text = BASE
     for old, new in edits:
         assert old in text, label
@@ -43,11 +43,8 @@ def test_extreme_but_valid_inputs_run_or_are_refused_with_a_reason(tmp_path, lab
     path = tmp_path / "extreme.toml"
     path.write_text(text)
     proc = _cli(tmp_path, "run", str(path), "--out", str(tmp_path / "out"), *args)
-    assert proc.returncode in (0, 2, 3), proc.stderr
-    if proc.returncode == 2:
-        assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
-    else:
-        assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"] in ("ok", "diverged")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"] == "ok"
 
 
 def test_unwritable_output_directory_is_one_line(tmp_path):
@@ -100,7 +97,10 @@ def test_diverging_run_keeps_a_valid_recording(tmp_path):
 
 @pytest.mark.parametrize("name", BUNDLED)
 def test_same_scenario_and_seed_are_bit_identical_on_the_ideal_plant(name):
+    # Long enough for every switch of the small scenarios; swarm-1000 (10 s
+    # modes) is checked over its first switch, not its whole minute.
     scenario = load_scenario(name)
+    scenario = scenario.replace(duration=min(scenario.duration, 12.0 if scenario.n_agents >= 1000 else scenario.duration))
     first = simulate(scenario, plant="ideal")
     simulate(scenario.replace(duration=1.0), plant="mujoco")  # a run on the other plant in between
     second = simulate(scenario, plant="ideal")

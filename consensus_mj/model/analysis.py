@@ -10,7 +10,6 @@ import hashlib
 
 import numpy as np
 from scipy.sparse import csgraph
-from scipy.signal import place_poles
 
 from .exosystem import obsv
 from .topology import Graph
@@ -37,42 +36,66 @@ _IMAG_TOL = 1e-9
 
 # Eigenvalues by graph content, so that every realization of the same graph
 # (a rerun, the open-loop twin of a comparison, a sweep) reuses them.
-_EIG_CACHE: dict[bytes, np.ndarray] = {}
+_EIG_CACHE: dict[str, np.ndarray] = {}
 _EIG_CACHE_SIZE = 256
 
 
-def _graph_key(graph: Graph) -> bytes:
+def graph_key(graph: Graph) -> str:
+    """Hex digest of a graph's content (size, edges, weights, pinning): equal graphs, equal keys."""
     parts = [np.int64(graph.n_agents).tobytes()]
     parts += [np.ascontiguousarray(a).tobytes() for a in (graph.receivers, graph.senders, graph.weights, graph.pinning)]
-    return hashlib.sha256(b"|".join(parts)).digest()
+    return hashlib.sha256(b"|".join(parts)).hexdigest()
+
+
+def compute_pinned_laplacian_eigenvalues(graph: Graph) -> np.ndarray:
+    """Eigenvalues of ``L_bar = L + B`` (uncached), sorted by real then imaginary part.
+
+    Dense per weakly connected component of the graph: a block-diagonal
+    ``L_bar`` (many teams side by side) costs the sum of its blocks, not the
+    cube of its size.
+    """
+    Lbar = graph.pinned_laplacian
+    count, labels = csgraph.connected_components(Lbar, directed=True, connection="weak")
+    if count == 1:
+        eig = np.linalg.eigvals(Lbar.toarray())
+    else:
+        eig = np.concatenate(
+            [np.linalg.eigvals(Lbar[members][:, members].toarray()) for members in (np.flatnonzero(labels == c) for c in range(count))]
+        )
+    return eig[np.lexsort((eig.imag, eig.real))]
+
+
+def remember_eigenvalues(graph: Graph, eig: np.ndarray) -> np.ndarray:
+    """Cache ``eig`` for ``graph`` (on the graph and by its content); returns the read-only array."""
+    eig = np.array(eig, dtype=complex)
+    eig.setflags(write=False)
+    if len(_EIG_CACHE) >= _EIG_CACHE_SIZE:
+        _EIG_CACHE.pop(next(iter(_EIG_CACHE)))
+    _EIG_CACHE[graph_key(graph)] = eig
+    graph._cache["eig"] = eig
+    return eig
+
+
+def cached_eigenvalues(graph: Graph) -> np.ndarray | None:
+    """The cached eigenvalues of ``graph`` (or of an equal graph), or None."""
+    if "eig" in graph._cache:
+        return graph._cache["eig"]
+    eig = _EIG_CACHE.get(graph_key(graph))
+    if eig is not None:
+        graph._cache["eig"] = eig
+    return eig
 
 
 def pinned_laplacian_eigenvalues(graph: Graph) -> np.ndarray:
-    """Eigenvalues of ``L_bar = L + B``, sorted by real then imaginary part.
+    """Eigenvalues of ``L_bar = L + B``, sorted by real then imaginary part (cached).
 
-    Dense per weakly connected component of the graph (a block-diagonal
-    ``L_bar``, e.g. many teams side by side, costs the sum of its blocks, not
-    the cube of its size); cached on the graph and by its content.
+    See :func:`compute_pinned_laplacian_eigenvalues`; cached on the graph and
+    by its content, so every realization of the same graph (a rerun, the
+    open-loop twin of a comparison, a sweep) reuses them.
     """
-    if "eig" in graph._cache:
-        return graph._cache["eig"]
-    key = _graph_key(graph)
-    eig = _EIG_CACHE.get(key)
+    eig = cached_eigenvalues(graph)
     if eig is None:
-        Lbar = graph.pinned_laplacian
-        count, labels = csgraph.connected_components(Lbar, directed=True, connection="weak")
-        if count == 1:
-            eig = np.linalg.eigvals(Lbar.toarray())
-        else:
-            eig = np.concatenate(
-                [np.linalg.eigvals(Lbar[members][:, members].toarray()) for members in (np.flatnonzero(labels == c) for c in range(count))]
-            )
-        eig = eig[np.lexsort((eig.imag, eig.real))]
-        eig.setflags(write=False)
-        if len(_EIG_CACHE) >= _EIG_CACHE_SIZE:
-            _EIG_CACHE.pop(next(iter(_EIG_CACHE)))
-        _EIG_CACHE[key] = eig
-    graph._cache["eig"] = eig
+        eig = remember_eigenvalues(graph, compute_pinned_laplacian_eigenvalues(graph))
     return eig
 
 
@@ -204,6 +227,8 @@ def place_observer(W: np.ndarray, C: np.ndarray, poles: np.ndarray) -> np.ndarra
     -------
     ndarray, shape (m,)
     """
+    from scipy.signal import place_poles  # scipy.signal costs ~1 s to import: only when poles are placed
+
     W = np.asarray(W, dtype=float)
     C = np.asarray(C, dtype=float).reshape(1, -1)
     result = place_poles(W.T, C.T, np.asarray(poles))

@@ -8,7 +8,9 @@ is :mod:`consensus_mj.io.rundir` on top of it.
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +22,13 @@ from ..control.dobc import make_controller, reference_samples
 from ..plants.base import Plant
 from ..spec.scenario import PLANT_KINDS, Scenario, ScenarioError, load_scenario
 from ..spec.setup import Setup, physics_substeps, realize
+from .eigenstore import ensure_eigenvalues
 from .events import Event, EventKind
 from .metrics import MetricsAccumulator
 from .proof import Proof, gate, prove
 from .results import CompareMetrics, RunMetrics, RunResult, dobc_improvement
+
+log = logging.getLogger(__name__)
 
 __all__ = ["Prepared", "prepare", "prepare_setup", "apply_overrides", "make_plant", "execute", "simulate", "compare"]
 
@@ -88,6 +93,7 @@ def prepare(
     ScenarioError
         Bad input or unproven gains (unless ``allow_unproven``): one line.
     """
+    started = time.perf_counter()
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     scenario = apply_overrides(scenario, seed=seed, duration=duration)
@@ -97,7 +103,10 @@ def prepare(
     if kind == "mujoco":
         physics_substeps(scenario)
     setup = realize(scenario)
+    loaded = time.perf_counter()
+    ensure_eigenvalues(setup.graphs)
     proof = prove(setup)
+    log.debug("load and realize %.3f s, proof %.3f s: %s", loaded - started, time.perf_counter() - loaded, proof.verdict)
     gate(proof, allow_unproven=allow_unproven)
     overrides = {k: v for k, v in (("plant", plant), ("seed", seed), ("duration", duration)) if v is not None}
     return Prepared(scenario=scenario, setup=setup, proof=proof, plant=kind, allow_unproven=allow_unproven, overrides=overrides)
@@ -107,6 +116,7 @@ def prepare_setup(setup: Setup, *, plant: str = "ideal", allow_unproven: bool = 
     """A :class:`Prepared` from an already realized set-up (tests, sweeps), proven and gated."""
     if plant == "mujoco":
         physics_substeps(setup.scenario)
+    ensure_eigenvalues(setup.graphs)
     proof = prove(setup)
     gate(proof, allow_unproven=allow_unproven)
     return Prepared(scenario=setup.scenario, setup=setup, proof=proof, plant=plant, allow_unproven=allow_unproven)
@@ -115,15 +125,19 @@ def prepare_setup(setup: Setup, *, plant: str = "ideal", allow_unproven: bool = 
 def make_plant(setup: Setup, kind: str) -> Plant:
     """Build the plant ``kind`` ("ideal" or "mujoco") for a realized scenario."""
     s = setup.scenario
+    started = time.perf_counter()
     if kind == "ideal":
         from ..plants.ideal import IdealPlant
 
-        return IdealPlant(s.exosystem, s.control_period)
-    if kind == "mujoco":
+        plant = IdealPlant(s.exosystem, s.control_period)
+    elif kind == "mujoco":
         from ..plants.mujoco import MujocoPlant  # the only module that imports mujoco
 
-        return MujocoPlant(setup)
-    raise ValueError(f"plant must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
+        plant = MujocoPlant(setup)
+    else:
+        raise ValueError(f"plant must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
+    log.debug("%s plant built in %.3f s", kind, time.perf_counter() - started)
+    return plant
 
 
 def execute(
@@ -178,6 +192,7 @@ def execute(
     accumulator = MetricsAccumulator(s.n_agents, s.n_axes, transient=s.transient, tolerance=s.settling_tolerance, axes=s.axes)
     out = execute_loop(controller, plant, setup=setup, x_ref=x_ref, modes=modes, metrics=accumulator, events=events, progress=progress, should_stop=should_stop)
     t = out.index * s.control_period
+    log.debug("loop %.3f s, status %s", out.wall_time_s, out.status)
     tracking, disturbance = accumulator.result()
     simulated = float(t[-1]) if len(t) else 0.0
     metrics = RunMetrics(

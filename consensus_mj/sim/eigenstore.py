@@ -1,0 +1,94 @@
+"""Eigenvalues of ``L + B`` for the proof stage: memory, then disk, then computed (in parallel).
+
+The dense eigenvalues of a large team's ``L + B`` dominate a run's set-up
+(about 0.6 s per 1000-agent mode on this class of machine). They depend only
+on the graph, so they are computed once per distinct graph: in memory for
+the process (:mod:`consensus_mj.model.analysis`), and for graphs of at least
+``DISK_MIN_AGENTS`` agents also on disk, keyed by the graph's content
+(sha256 of its size, edges, weights and pinning), so that the next run of the
+same scenario and seed skips them. Missing ones are computed in threads
+(LAPACK releases the GIL). The cache directory is
+``$CONSENSUS_MJ_CACHE_DIR`` (default ``~/.cache/consensus_mj``); set it to
+``off`` to disable the disk cache. A file that does not read back as the
+expected array is ignored and rewritten.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ..model import analysis
+from ..model.topology import Graph
+
+__all__ = ["ensure_eigenvalues", "cache_dir", "DISK_MIN_AGENTS"]
+
+DISK_MIN_AGENTS = 200
+_FORMAT = "v1"  # bump when the stored layout changes
+
+
+def cache_dir() -> Path | None:
+    """Where eigenvalues are kept on disk, or None when disabled."""
+    configured = os.environ.get("CONSENSUS_MJ_CACHE_DIR")
+    if configured is not None and configured.strip().lower() in ("", "off", "0", "none"):
+        return None
+    base = Path(configured) if configured else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "consensus_mj"
+    return base / "eigenvalues"
+
+
+def _path(directory: Path, graph: Graph) -> Path:
+    return directory / f"{_FORMAT}-{np.__version__}-{analysis.graph_key(graph)}.npy"
+
+
+def _load(path: Path, n_agents: int) -> np.ndarray | None:
+    try:
+        eig = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+    if eig.dtype != np.complex128 or eig.shape != (n_agents,):
+        return None
+    return eig
+
+
+def _store(path: Path, eig: np.ndarray) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".eig.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "wb") as handle:
+            np.save(handle, eig, allow_pickle=False)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a cache that cannot be written is only slower
+
+
+def ensure_eigenvalues(graphs: tuple[Graph, ...] | list[Graph]) -> None:
+    """Make :func:`~consensus_mj.model.analysis.pinned_laplacian_eigenvalues` cheap for every graph."""
+    missing: dict[str, Graph] = {}
+    directory = cache_dir()
+    for graph in graphs:
+        if analysis.cached_eigenvalues(graph) is not None:
+            continue
+        if directory is not None and graph.n_agents >= DISK_MIN_AGENTS:
+            eig = _load(_path(directory, graph), graph.n_agents)
+            if eig is not None:
+                analysis.remember_eigenvalues(graph, eig)
+                continue
+        missing.setdefault(analysis.graph_key(graph), graph)
+    todo = list(missing.values())
+    if not todo:
+        return
+    if len(todo) == 1 or max(g.n_agents for g in todo) < DISK_MIN_AGENTS:
+        computed = [analysis.compute_pinned_laplacian_eigenvalues(g) for g in todo]
+    else:
+        with ThreadPoolExecutor(max_workers=min(len(todo), os.cpu_count() or 1)) as pool:
+            computed = list(pool.map(analysis.compute_pinned_laplacian_eigenvalues, todo))
+    for graph, eig in zip(todo, computed):
+        eig = analysis.remember_eigenvalues(graph, eig)
+        if directory is not None and graph.n_agents >= DISK_MIN_AGENTS:
+            _store(_path(directory, graph), eig)
+    for graph in graphs:  # equal graphs share the computed array
+        analysis.pinned_laplacian_eigenvalues(graph)
