@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .io.outputs import write_text
-from .sim.pipeline import execute, prepare
+from .sim.pipeline import Prepared, execute, prepare
 from .sim.results import RunMetrics, dobc_improvement
 from .spec.scenario import Scenario
 
@@ -54,13 +54,14 @@ class CheckRow:
         return BOUNDS[self.key][0] if self.key in BOUNDS else self.key
 
 
-def check_scenario(scenario: Scenario, *, should_stop: Callable[[], str | None] | None = None) -> list[CheckRow]:
+def check_scenario(scenario: Scenario | Prepared, *, should_stop: Callable[[], str | None] | None = None) -> list[CheckRow]:
     """Run ``scenario`` (and its DOBC-off twin when needed) and test every bound.
 
     A run that does not end with status ``ok`` fails every bound. A
     scenario without bounds gives one passing row with key ``(no bounds)``.
     """
-    prepared = prepare(scenario)
+    prepared = scenario if isinstance(scenario, Prepared) else prepare(scenario)
+    scenario = prepared.scenario
     on = execute(prepared, dobc=scenario.observer, should_stop=should_stop).metrics
     seconds = on.wall_time_s
     off = None

@@ -178,11 +178,13 @@ def _configure_logging(level: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # First of all: from here on a signal is an orderly stop (only the
+    # interpreter's own start-up, before this line, is not covered).
+    signals = _Signals()
+    signals.install()
     args = _parser().parse_args(argv)
     args.quiet, args.verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
     _configure_logging(logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.WARNING)
-    signals = _Signals()
-    signals.install()
     try:
         return _dispatch(args, signals, sys.argv if argv is None else ["consensus-mj", *argv])
     except BrokenPipeError:
@@ -527,8 +529,9 @@ def _print_summary(args, result) -> None:
 
 def _check(args, signals: _Signals) -> int:
     from .check import check_scenario, format_rows, write_junit
-    from .sim.loop import Interrupted
     from .resources import bundled_scenario_names
+    from .sim.loop import Interrupted
+    from .sim.pipeline import prepare
     from .spec.scenario import load_scenario
 
     with signals.interruptible():
@@ -545,8 +548,8 @@ def _check(args, signals: _Signals) -> int:
             if bar is not None:
                 bar.set_description(scenario.name)
             with signals.interruptible():
-                scenario_rows = check_scenario(scenario, should_stop=signals.pending)
-            rows.extend(scenario_rows)
+                prepared = prepare(scenario)
+            rows.extend(check_scenario(prepared, should_stop=signals.pending))
             if signals.pending():
                 break
             if bar is not None:

@@ -7,7 +7,7 @@ the process (:mod:`consensus_mj.model.analysis`), and for graphs of at least
 ``DISK_MIN_AGENTS`` agents also on disk, keyed by the graph's content
 (sha256 of its size, edges, weights and pinning), so that the next run of the
 same scenario and seed skips them. Missing ones are computed in threads
-(LAPACK releases the GIL). The cache directory is
+(LAPACK releases the GIL), while the calling thread stays responsive to signals. The cache directory is
 ``$CONSENSUS_MJ_CACHE_DIR`` (default ``~/.cache/consensus_mj``); set it to
 ``off`` to disable the disk cache. A file that does not read back as the
 expected array is ignored and rewritten.
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from concurrent.futures import ThreadPoolExecutor
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +65,40 @@ def _store(path: Path, eig: np.ndarray) -> None:
         pass  # a cache that cannot be written is only slower
 
 
+def _compute_in_background(graphs: list[Graph]) -> list[np.ndarray]:
+    """Eigenvalues of each graph, computed in daemon threads while this thread stays responsive.
+
+    The main thread only waits in short joins, so a signal handler runs
+    within 50 ms (LAPACK itself cannot be interrupted, and daemon threads do
+    not hold up the exit of an interrupted process).
+    """
+    results: list = [None] * len(graphs)
+    pending = list(range(len(graphs)))
+    lock = threading.Lock()
+
+    def worker() -> None:
+        while True:
+            with lock:
+                if not pending:
+                    return
+                i = pending.pop(0)
+            try:
+                results[i] = analysis.compute_pinned_laplacian_eigenvalues(graphs[i])
+            except BaseException as error:  # noqa: BLE001 - re-raised in the caller's thread
+                results[i] = error
+
+    threads = [threading.Thread(target=worker, daemon=True, name=f"eig-{k}") for k in range(min(len(graphs), os.cpu_count() or 1))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        while thread.is_alive():
+            thread.join(0.05)
+    for value in results:
+        if isinstance(value, BaseException):
+            raise value
+    return results
+
+
 def ensure_eigenvalues(graphs: tuple[Graph, ...] | list[Graph]) -> None:
     """Make :func:`~consensus_mj.model.analysis.pinned_laplacian_eigenvalues` cheap for every graph."""
     missing: dict[str, Graph] = {}
@@ -81,11 +115,10 @@ def ensure_eigenvalues(graphs: tuple[Graph, ...] | list[Graph]) -> None:
     todo = list(missing.values())
     if not todo:
         return
-    if len(todo) == 1 or max(g.n_agents for g in todo) < DISK_MIN_AGENTS:
+    if max(g.n_agents for g in todo) < DISK_MIN_AGENTS:
         computed = [analysis.compute_pinned_laplacian_eigenvalues(g) for g in todo]
     else:
-        with ThreadPoolExecutor(max_workers=min(len(todo), os.cpu_count() or 1)) as pool:
-            computed = list(pool.map(analysis.compute_pinned_laplacian_eigenvalues, todo))
+        computed = _compute_in_background(todo)
     for graph, eig in zip(todo, computed):
         eig = analysis.remember_eigenvalues(graph, eig)
         if directory is not None and graph.n_agents >= DISK_MIN_AGENTS:

@@ -1,0 +1,145 @@
+"""The README's guarantees under signals, full disks and concurrent runs (real processes, real signals)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+RERUN = Path(sys.executable).with_name("rerun")
+EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def _start(args: list[str], cwd: Path) -> subprocess.Popen:
+    env = {**os.environ, "RERUN_ANALYTICS": "0", "CONSENSUS_MJ_CACHE_DIR": "off"}
+    return subprocess.Popen([sys.executable, "-m", "consensus_mj", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _verify(path: Path) -> int:
+    return subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, timeout=120,
+                          env={**os.environ, "RERUN_ANALYTICS": "0"}).returncode
+
+
+def assert_orderly_stop(proc: subprocess.Popen, stderr: str, out: Path, sig: signal.Signals) -> str:
+    """One exit code naming the signal, no traceback, and outputs consistent with each other.
+
+    Returns the phase the signal hit, as far as the outputs tell.
+    """
+    assert proc.returncode == EXIT[sig], stderr
+    assert "Traceback" not in stderr, stderr
+    leftovers = [p.name for p in out.parent.iterdir() if ".partial-" in p.name or ".old-" in p.name or p.name.endswith(".tmp")]
+    assert leftovers == []
+    if not out.exists():
+        assert stderr.count("\n") == 1 and f"interrupted by {sig.name}; nothing written" in stderr, stderr
+        return "start-up"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted", metrics["status"]
+    assert any(e["kind"] == "interrupted" and sig.name in e["text"] for e in metrics["events"])
+    assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))
+    with np.load(out / "trajectory.npz") as data:
+        assert data["t"][-1] == pytest.approx(metrics["simulated_time"])
+        assert np.all(np.isfinite(data["x"]))
+    if (out / "recording.rrd").exists():
+        assert _verify(out / "recording.rrd") == 0
+    return "writing" if metrics["simulated_time"] == metrics["duration"] else "loop"
+
+
+def test_a_signal_at_any_moment_stops_in_order(tmp_path):
+    """SIGINT / SIGTERM sent during start-up, the loop and the writing of outputs."""
+    phases = []
+    for i, delay in enumerate([0.6, 1.0, 1.5, 2.2, 3.0, 4.0]):  # after the interpreter's own start-up
+        sig = (signal.SIGINT, signal.SIGTERM)[i % 2]
+        out = tmp_path / f"run{i}" / "out"
+        out.parent.mkdir()
+        proc = _start(["run", "swarm-100", "--duration", "10", "--out", str(out)], tmp_path)
+        time.sleep(delay)
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=120)
+        if proc.returncode == 0:  # finished before the signal came: nothing to check
+            phases.append("finished")
+            continue
+        phases.append(assert_orderly_stop(proc, stderr, out, sig))
+    assert "loop" in phases or "start-up" in phases, phases
+
+
+def test_two_signals_5_ms_apart_are_one_orderly_stop(tmp_path):
+    out = tmp_path / "out"
+    proc = _start(["run", "swarm-100", "--duration", "600", "--no-record", "--out", str(out)], tmp_path)
+    assert "simulating" in proc.stdout.readline()
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert assert_orderly_stop(proc, stderr, out, signal.SIGINT) == "loop"
+
+
+def test_check_stops_promptly_with_the_signal_that_came(tmp_path):
+    proc = _start(["check", "swarm-1000", "paper-case2-dobc"], tmp_path)
+    time.sleep(2.5)  # swarm-1000 is in its proof or loop
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert time.monotonic() - sent < 8.0
+    assert proc.returncode == 130 and "Traceback" not in stderr
+    assert stderr.count("\n") == 1 and "check interrupted by SIGINT" in stderr
+
+
+def test_concurrent_runs_into_one_directory_are_refused_not_interleaved(tmp_path):
+    out = tmp_path / "out"
+    first = _start(["run", "swarm-100", "--duration", "20", "--no-record", "--force", "--out", str(out)], tmp_path)
+    assert "simulating" in first.stdout.readline()  # it holds the directory now
+    second = _start(["run", "paper-case2-dobc", "--plant", "ideal", "--duration", "2", "--force", "--out", str(out)], tmp_path)
+    _, err = second.communicate(timeout=120)
+    assert second.returncode == 2 and err.count("\n") == 1 and "another run is writing this directory" in err
+    first.communicate(timeout=300)
+    assert first.returncode == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"] == "swarm-100"
+    with np.load(out / "trajectory.npz") as data:
+        assert data["x"].shape[1] == 100  # the arrays belong to the same run
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 2 MiB tmpfs (needs root and mount; skipped elsewhere)."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def test_a_full_disk_ends_the_run_in_one_line_and_keeps_what_is_complete(small_disk, tmp_path):
+    out = small_disk / "run"
+    started = time.monotonic()
+    proc = _start(["run", "paper-case2-dobc", "--out", str(out)], tmp_path)
+    _, stderr = proc.communicate(timeout=120)
+    assert time.monotonic() - started < 60
+    assert proc.returncode == 1, stderr
+    assert stderr.count("\n") == 1 and "No space left on device" in stderr and str(out) in stderr
+    assert ".partial-" not in stderr  # the message names the final directory
+    left = sorted(p.name for p in small_disk.iterdir())
+    assert all(name in ("run", ".run.lock") for name in left), left
+    if out.exists():
+        assert not list(out.glob(".*")), "a temporary file was left"
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["status"] == "ok"
+        if (out / "trajectory.npz").exists():
+            with np.load(out / "trajectory.npz") as data:
+                assert data["t"].shape == (6001,)
