@@ -56,6 +56,7 @@ __all__ = [
     "Uniform",
     "GraphSpec",
     "GeneratedTopology",
+    "SweepTable",
     "load_scenario",
     "parse_scenario",
     "scenario_json_schema",
@@ -167,6 +168,14 @@ class GeneratedTopology:
 
 
 @dataclass(frozen=True)
+class SweepTable:
+    """``[sweep]``: seeds (as ``--seeds``) and swept values (as ``--set``), for ``consensus-mj check``."""
+
+    seeds: str
+    set: tuple[tuple[str, tuple], ...] = ()
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario file. See README.md for every key.
 
@@ -205,6 +214,7 @@ class Scenario:
     regression: dict = field(default_factory=dict)
     recording_rate: float | None = None
     intersample: str = "hold"
+    sweep: SweepTable | None = None
     source_bytes: bytes = field(default=b"", repr=False, compare=False)
 
     @property
@@ -491,6 +501,8 @@ def _from_model(m: ScenarioFile, *, source: str, default_name: str, source_bytes
         regression={k: float(v) for k, v in m.regression.model_dump().items() if v is not None},
         recording_rate=None if m.recording.rate is None else float(m.recording.rate),
         intersample=m.controller.intersample,
+        sweep=None if m.sweep is None else SweepTable(
+            seeds=m.sweep.seeds, set=tuple((k, tuple(v)) for k, v in m.sweep.set.items())),
         source_bytes=source_bytes,
     )
 
@@ -580,5 +592,8 @@ def _to_file(s: Scenario) -> dict:
     data["metrics"] = {"settling_tolerance": _plain(s.settling_tolerance), "divergence_limit": _plain(s.divergence_limit)}
     if s.recording_rate is not None:
         data["recording"] = {"rate": _plain(s.recording_rate)}
-    data["regression"] = {k: _plain(v) for k, v in dict(s.regression).items()}
+    data["regression"] = {k: (int(v) if k == "max_failed_runs" and _is_finite_number(v) and float(v).is_integer() else _plain(v))
+                          for k, v in dict(s.regression).items()}
+    if s.sweep is not None:
+        data["sweep"] = {"seeds": s.sweep.seeds, "set": {k: list(v) for k, v in s.sweep.set}}
     return data

@@ -566,6 +566,39 @@ class Regression(_Table):
     max_settling_time: float | None = Field(None, gt=0.0, le=1e9, description="[s], in (0, 1e9]")
     max_disturbance_rms: float | None = Field(None, gt=0.0, le=1e9, description="[m/s], in (0, 1e9]")
     min_dobc_improvement: float | None = Field(None, gt=0.0, le=1e9, description="ratio, in (0, 1e9]")
+    max_p95_rms_after_transient: float | None = Field(
+        None, gt=0.0, le=1e9, description="[m], in (0, 1e9]: 95th percentile of rms_after_transient over the [sweep] runs")
+    max_failed_runs: int | None = Field(None, ge=0, le=10_000_000,
+                                        description="runs of the [sweep] whose status is not ok, in [0, 1e7]")
+
+
+SEEDS_PATTERN = r"^\s*\d+(\s*-\s*\d+)?(\s*,\s*\d+(\s*-\s*\d+)?)*\s*$"
+SweepValue = Union[bool, int, float, str]
+
+
+class Sweep(_Table):
+    """``[sweep]``: the Monte-Carlo sweep ``consensus-mj check`` runs for the sweep bounds of ``[regression]``."""
+
+    model_config = ConfigDict(title="sweep")
+    seeds: str = Field(pattern=SEEDS_PATTERN, max_length=10_000,
+                       description="seeds as in --seeds: '1-64', '1,5,9' or '3'",
+                       json_schema_extra={"expect": "a string such as '1-64'"})
+    set: dict[str, list[SweepValue]] = Field(
+        default_factory=dict, max_length=16,
+        description="key path of the file format -> values, as --set KEY=V1,V2 (e.g. { \"controller.gamma\" = [1.0, 2.0] })")
+
+    @field_validator("set")
+    @classmethod
+    def _set_values(cls, value: dict) -> dict:
+        for key, values in value.items():
+            if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*|\[\d+\])*", key):
+                fail(f".{key}", "expected a dotted key path such as controller.gamma")
+            if not 1 <= len(values) <= 10_000:
+                fail(f".{key}", f"expected 1 to 10000 values, got {len(values)}")
+            for v in values:
+                if isinstance(v, float) and not math.isfinite(v):
+                    fail(f".{key}", f"expected finite values, got {v}")
+        return value
 
 
 class ScenarioFile(_Table):
@@ -596,6 +629,7 @@ class ScenarioFile(_Table):
     metrics: Metrics = Field(default_factory=Metrics)
     recording: Recording = Field(default_factory=Recording)
     regression: Regression = Field(default_factory=Regression)
+    sweep: Sweep | None = Field(None, description="the sweep checked by the sweep bounds of [regression]")
 
     @model_validator(mode="before")
     @classmethod
