@@ -149,6 +149,7 @@ def run_loop(
     events: list[Event] | None = None,
     progress: Callable[[int], None] | None = None,
     should_stop: Callable[[], str | None] | None = None,
+    guard: DivergenceGuard | None = None,
 ) -> LoopOutput:
     """Run ``controller`` on ``plant`` for ``len(modes) - 1`` hold intervals.
 
@@ -174,6 +175,8 @@ def run_loop(
     should_stop : callable, optional
         Polled every 50 ms of simulated time; a signal name (e.g. "SIGINT")
         ends the run as ``interrupted`` after the samples already checked.
+    guard : DivergenceGuard, optional
+        Replaces the default guard (a sweep's packed teams: one reference per team).
 
     Returns
     -------
@@ -189,7 +192,7 @@ def run_loop(
     has_heading = plant.headings() is not None
     buffer = SampleBuffer(controller, n_agents=n, n_axes=A, n_samples=n_steps + 1, stride=stride,
                           headings=has_heading, metrics=metrics, t=t, x_ref=x_ref)
-    guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref)
+    guard = guard if guard is not None else DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref)
     check_every = max(1, int(round(CHECK_INTERVAL_S / control_period)))
     events = list(events or [])
     events.append(Event(0.0, EventKind.START, f"start in topology mode {mode_names[mode_list[0]]!r}"))
