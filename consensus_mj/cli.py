@@ -76,6 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", type=Path, help="where to write the PNGs (default RUN_DIR/figures/)")
 
     sub.add_parser("schema", parents=[common], help="print the JSON Schema of the scenario file format")
+    _sweep_parser(sub, common)
     return parser
 
 
@@ -207,6 +208,8 @@ def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
             return plot_run_dir(args.run_dir, args.out, quiet=args.quiet)
         if args.command == "check":
             return _check(args, signals)
+        if args.command == "sweep":
+            return _sweep(args, signals, argv)
         return _simulate(args, signals, argv)
     except ScenarioError as error:
         _error(str(error))
@@ -561,3 +564,166 @@ def _check(args, signals: _Signals) -> int:
         write_junit(args.junit, rows)
         _say(args, f"wrote {args.junit}")
     return 0 if all(row.passed for row in rows) else EXIT_ERROR
+
+
+# -------------------------------------------------------------------- sweep --
+
+
+def _sweep_parser(sub, common) -> None:
+    import os
+
+    sw = sub.add_parser("sweep", parents=[common], help="Monte-Carlo sweep: a scenario over seeds and swept keys")
+    sw.add_argument("scenario", help="path or bundled name")
+    sw.add_argument("--seeds", default=None, help="seeds: 1-256, 1,5,9 or 3 (default: the scenario's seed)")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="sweep a key path of the file format over values (repeatable: the sweep is the product)")
+    sw.add_argument("--plant", choices=PLANT_CHOICES, help="override every point's plant.kind")
+    sw.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="local worker processes (default: CPU count; 1 runs in this process)")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="run the batches on a Dask distributed cluster (tcp://HOST:PORT)")
+    sw.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-sweep/)")
+    sw.add_argument("--resume", action="store_true", help="keep the rows of DIR/runs.csv and run only the missing points")
+    sw.add_argument("--record-worst", action="store_true", help="re-run the point with the largest rms into DIR/worst/ (recording included)")
+    sw.add_argument("--compare", action="store_true", help="also run every point without the observer: dobc_improvement column")
+    sw.add_argument("--allow-unproven", action="store_true", help="run points whose gains are outside the proven region")
+
+
+def _sweep(args, signals: _Signals, argv: list[str]) -> int:
+    """sweep: validate every point (interruptible), run batches (signals polled), rows rewritten atomically."""
+    import fcntl
+    import os
+    import time
+
+    from .io.outputs import OutputError, write_bytes, write_json
+    from .io.provenance import provenance
+    from .io.sweepout import columns, read_runs_csv, summary, value_text, write_runs_csv
+    from .sim.sweep import METRICS, check_points, make_points, sweep_rows
+    from .spec.points import plan_points
+    from .spec.scenario import ScenarioError, load_scenario
+
+    if args.workers < 1:
+        raise ScenarioError(f"--workers: expected an integer >= 1, got {args.workers}")
+    with signals.interruptible():
+        scenario = load_scenario(args.scenario)
+        plan = plan_points(args.seeds if args.seeds is not None else str(scenario.seed), args.set)
+        points = make_points(scenario, plan, plant=args.plant)  # every point validated before anything runs
+        for kind in {p.scenario.plant.kind for p in points}:
+            check_points([p for p in points if p.scenario.plant.kind == kind], kind, allow_unproven=args.allow_unproven)
+    keys = plan.keys
+    header = columns(keys, METRICS, args.compare)
+    target = args.out or Path("runs") / f"{scenario.name}-sweep"
+    if target.exists() and not target.is_dir():
+        raise OutputError(f"{target}: exists and is not a directory")
+    csv_path = target / "runs.csv"
+    if csv_path.exists() and not args.resume:
+        raise OutputError(f"{target}: a sweep is there already (pass --resume to finish it, or --out DIR)")
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        lock = os.open(target / ".sweep.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as error:
+        raise OutputError(f"{target}: cannot create output directory ({error.strerror or error})") from None
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(lock)
+        raise OutputError(f"{target}: another sweep is writing this directory") from None
+
+    def key_of(values, seed) -> tuple:
+        return tuple(value_text(v) for v in values) + (str(seed),)
+
+    index_of = {key_of(p.values, p.seed): p.index for p in points}
+    rows: dict[int, dict] = {}
+    if args.resume and csv_path.exists():
+        old_header, old_rows = read_runs_csv(csv_path)
+        if old_header != header:
+            os.close(lock)
+            raise OutputError(f"{csv_path}: its columns {old_header} are not this sweep's {header} (same --set keys and --compare?)")
+        for row in old_rows:
+            at = index_of.get(tuple(row[k] for k in keys) + (row["seed"],))
+            if at is not None and row.get("status") in ("ok", "diverged", "error"):
+                rows[at] = row
+    todo = [p for p in points if p.index not in rows]
+    info = provenance(argv=argv, overrides={k: v for k, v in (("plant", args.plant), ("seeds", args.seeds), ("set", args.set)) if v})
+    by_index = {p.index: p for p in points}
+
+    def as_row(index: int, result: dict) -> dict:
+        p = by_index[index]
+        return {**{k: value_text(v) for k, v in zip(keys, p.values)}, "seed": p.seed, **result}
+
+    def flush() -> None:
+        write_runs_csv(csv_path, header, [rows[i] for i in sorted(rows)])
+
+    try:
+        write_bytes(target / "scenario.toml", scenario.source_bytes)
+        write_json(target / "provenance.json", info)
+        _say(args, f"{scenario.name}: sweeping {len(points)} runs ({len(todo)} to do) on "
+                   f"{args.scheduler or f'{args.workers} worker(s)'} -> {target}/")
+        bar = None
+        if not args.quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(points), initial=len(points) - len(todo), desc=scenario.name, unit="run",
+                       leave=False, file=sys.stderr, dynamic_ncols=True)
+
+        def on_rows(batch_rows) -> None:
+            for index, result in batch_rows:
+                rows[index] = as_row(index, result)
+            flush()  # complete rows only, atomically
+            if bar is not None:
+                bar.update(len(batch_rows))
+
+        started = time.perf_counter()
+        _, stopped = sweep_rows(todo, workers=args.workers, scheduler=args.scheduler, compare=args.compare,
+                                should_stop=signals.pending, on_rows=on_rows)
+        if bar is not None:
+            bar.close()
+        flush()
+        metrics = [*METRICS, *(["dobc_improvement"] if args.compare else [])]
+        ordered = [rows[i] for i in sorted(rows)]
+        data = summary([{**r, "status": str(r.get("status"))} for r in ordered], keys, metrics)
+        data.update({"scenario": scenario.name, "planned_runs": len(points), "complete": len(rows) == len(points),
+                     "swept_keys": list(keys), "seeds": args.seeds, "provenance": info})
+        write_json(target / "summary.json", data)
+        elapsed = time.perf_counter() - started
+    finally:
+        os.close(lock)
+    if stopped:
+        _error(f"sweep interrupted by {stopped}: {len(rows)} of {len(points)} rows written to {csv_path} (finish with --resume)")
+        return EXIT_SIGNAL.get(stopped, 130)
+    overall = data["overall"]
+    rms = overall["metrics"]["rms_after_transient"]
+    _say(args, f"  {len(todo)} runs in {elapsed:.1f} s; {overall['failed']} not ok; rms after transient "
+               f"p50 {_num(rms['p50'])}, p95 {_num(rms['p95'])}, max {_num(rms['max'])} m")
+    if args.record_worst:
+        return _record_worst(args, signals, scenario, points, rows, target)
+    return 0
+
+
+def _record_worst(args, signals: _Signals, scenario, points, rows: dict, target: Path) -> int:
+    """Run the point with the largest rms_after_transient again as a full run directory DIR/worst/."""
+    import tempfile
+
+    def rms(i: int) -> float:
+        try:
+            return float(rows[i].get("rms_after_transient") or "nan")
+        except (TypeError, ValueError):
+            return float("nan")
+
+    candidates = [i for i in rows if rms(i) == rms(i)]
+    if not candidates:
+        _error("--record-worst: no run has an rms_after_transient")
+        return EXIT_ERROR
+    worst = max(candidates, key=rms)
+    point = next(p for p in points if p.index == worst)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{scenario.name}.toml"
+        path.write_bytes(point.scenario.source_bytes)  # the point as a scenario file (seed and swept keys set)
+        run_args = ["run", str(path), "--out", str(target / "worst"), "--force"]
+        if point.scenario.plant.kind != scenario.plant.kind or args.plant:
+            run_args += ["--plant", point.scenario.plant.kind]
+        if args.allow_unproven:
+            run_args.append("--allow-unproven")
+        if args.quiet:
+            run_args.append("-q")
+        _say(args, f"  worst run: point {worst} (seed {point.seed}, rms {rms(worst):.4g} m) -> {target / 'worst'}/")
+        return _simulate(_parser().parse_args(run_args), signals, ["consensus-mj", *run_args])

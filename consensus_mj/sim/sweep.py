@@ -17,7 +17,7 @@ of that point gives.
 Executors. :func:`run_batch` is a plain, picklable function of plain data;
 an executor (:class:`InlineExecutor`, :class:`LocalExecutor` for worker
 processes, :class:`DaskExecutor` for a Dask distributed cluster) submits it
-and hands back futures; :func:`run_sweep` drives any of them.
+and hands back futures; :func:`sweep_rows` drives any of them.
 """
 
 from __future__ import annotations
@@ -29,9 +29,8 @@ import multiprocessing
 import os
 import signal
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -45,7 +44,7 @@ from .proof import gate, prove
 
 __all__ = [
     "METRICS", "SweepPoint", "structure_key", "make_batches", "run_batch", "execute_packed",
-    "InlineExecutor", "LocalExecutor", "DaskExecutor", "run_sweep", "check_points", "AGENTS_PER_BATCH", "PACK_MAX_AGENTS",
+    "InlineExecutor", "LocalExecutor", "DaskExecutor", "sweep_rows", "make_points", "make_executor", "check_points", "AGENTS_PER_BATCH", "PACK_MAX_AGENTS",
 ]
 
 METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error")
@@ -263,6 +262,8 @@ def _ignore_sigint() -> None:
 class InlineExecutor:
     """Runs each batch in this process when waited for (``should_stop`` reaches the loop)."""
 
+    slots = 1
+
     def __init__(self, should_stop: Callable[[], str | None] | None = None) -> None:
         self.should_stop = should_stop
 
@@ -291,6 +292,7 @@ class LocalExecutor:
         methods = multiprocessing.get_all_start_methods()
         context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_ignore_sigint)
+        self.slots = workers
 
     def submit(self, fn, *args) -> cf.Future:
         return self.pool.submit(fn, *args)
@@ -330,6 +332,7 @@ class DaskExecutor:
         except (OSError, TimeoutError) as error:
             raise ScenarioError(f"--scheduler: cannot connect to {address} ({' '.join(str(error).split())})") from None
         self.retries = retries
+        self.slots = max(1, sum(self.client.nthreads().values()))
 
     def submit(self, fn, *args):
         return self.client.submit(fn, *args, retries=self.retries, pure=False)
@@ -348,46 +351,70 @@ class DaskExecutor:
         self.client.close()
 
 
-def run_sweep(
-    batches: list[list[SweepPoint]],
-    executor,
-    *,
-    plant: str,
-    compare: bool = False,
-    on_batch: Callable[[list[tuple[int, dict]]], None] | None = None,
-    should_stop: Callable[[], str | None] | None = None,
-    poll: float = 0.2,
-) -> str | None:
-    """Submit every batch, call ``on_batch(rows)`` as each completes.
+# ------------------------------------------------------------- helpers ---
 
-    Returns
-    -------
-    str or None
-        The signal name if ``should_stop`` stopped the sweep (rows of
-        unfinished batches are dropped), else None.
+
+def make_points(scenario: Scenario, plan, *, plant: str | None = None) -> list[SweepPoint]:
+    """Every point of ``plan`` (a :class:`~consensus_mj.spec.points.SweepPlan`) applied to ``scenario`` and validated.
+
+    ``plant`` (``--plant``) overrides each point's ``plant.kind``.
+
+    Raises
+    ------
+    ScenarioError
+        The first invalid point (one line naming the ``--set`` key).
     """
-    futures = {executor.submit(run_batch, [(p.index, p.scenario) for p in batch], plant, compare) for batch in batches}
+    from ..spec.points import apply_point
+
+    points = []
+    for index, (values, seed) in enumerate(plan.points()):
+        s = apply_point(scenario, plan.keys, values, seed)
+        if plant is not None and plant != s.plant.kind:
+            s = s.replace(plant=dataclasses.replace(s.plant, kind=plant))
+        points.append(SweepPoint(index=index, values=values, seed=seed, scenario=s))
+    return points
+
+
+def make_executor(*, workers: int | None, scheduler: str | None, should_stop=None):
+    """Dask for ``scheduler``; else worker processes (``workers`` > 1) or this process."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    return LocalExecutor(workers) if workers > 1 else InlineExecutor(should_stop)
+
+
+def sweep_rows(points: list[SweepPoint], *, workers: int | None = None, scheduler: str | None = None, compare: bool = False,
+               should_stop=None, on_rows: Callable[[list[tuple[int, dict]]], None] | None = None) -> tuple[dict[int, dict], str | None]:
+    """Run ``points`` (grouped into batches per plant kind); returns rows by point index and the stopping signal, if any."""
+    executor = make_executor(workers=workers, scheduler=scheduler, should_stop=should_stop)
+    n_workers = executor.slots
+    by_plant: dict[str, list[SweepPoint]] = {}
+    for p in points:
+        by_plant.setdefault(p.scenario.plant.kind, []).append(p)
+    plan = []
+    for plant, group in by_plant.items():
+        for batch in make_batches(group, plant, workers=n_workers):
+            plan.append((plant, batch))
+    rows: dict[int, dict] = {}
+    futures = {executor.submit(run_batch, [(p.index, p.scenario) for p in batch], plant, compare) for plant, batch in plan}
     stopped = None
     try:
         while futures:
             if should_stop is not None and should_stop():
                 stopped = should_stop()
                 break
-            try:
-                done, futures = executor.wait(futures, poll)
-            except Interrupted as stop:
-                stopped = stop.signal_name
-                break
+            done, futures = executor.wait(futures, 0.2)
             for future in done:
                 try:
-                    rows = future.result()
+                    result = future.result()
                 except Interrupted as stop:
                     stopped = stop.signal_name
                     continue
-                if on_batch is not None:
-                    on_batch(rows)
+                rows.update(result)
+                if on_rows is not None:
+                    on_rows(result)
             if stopped:
                 break
     finally:
-        executor.close(cancel=bool(stopped) or bool(futures))
-    return stopped
+        executor.close(cancel=bool(futures) or bool(stopped))
+    return rows, stopped
