@@ -7,6 +7,13 @@ A scenario's optional ``[regression]`` table bounds its metrics:
 * ``max_disturbance_rms`` [m/s]: ``disturbance.rms_estimation_error_after_transient``;
 * ``min_dobc_improvement``: rms with the observer off over rms with it on
   (runs the scenario a second time with ``--no-dobc``).
+
+Sweep bounds, over the runs of the scenario's ``[sweep]`` table (``seeds``
+and optional ``set``, as ``consensus-mj sweep --seeds ... --set ...``):
+
+* ``max_p95_rms_after_transient`` [m]: 95th percentile of
+  ``rms_after_transient`` over the runs that ended ``ok``;
+* ``max_failed_runs``: runs that did not end ``ok``.
 """
 
 from __future__ import annotations
@@ -34,7 +41,11 @@ BOUNDS: dict[str, tuple[str, Callable[[RunMetrics, RunMetrics | None], float | N
         "max",
     ),
     "min_dobc_improvement": ("rms open / rms DOBC", lambda on, off: dobc_improvement(on, off), "min"),
+    # Sweep bounds: read from the [sweep] runs (see SWEEP_BOUNDS), not from one run.
+    "max_p95_rms_after_transient": ("p95 of rms |x - x0| over the sweep [m]", lambda on, off: None, "max"),
+    "max_failed_runs": ("sweep runs not ok", lambda on, off: None, "max"),
 }
+SWEEP_BOUNDS = ("max_p95_rms_after_transient", "max_failed_runs")
 
 
 @dataclass(frozen=True)
@@ -71,12 +82,46 @@ def check_scenario(scenario: Scenario, *, should_stop: Callable[[], str | None] 
     if not scenario.regression:
         return [CheckRow(scenario.name, "(no bounds)", None, None, on.status == "ok", status, seconds)]
     rows = []
+    sweep = _sweep_values(scenario, should_stop) if any(k in scenario.regression for k in SWEEP_BOUNDS) else None
     for key, bound in scenario.regression.items():
         _, read, kind = BOUNDS[key]
+        if key in SWEEP_BOUNDS:
+            value, sweep_status, sweep_seconds = sweep[key], sweep["status"], sweep["seconds"]
+            ok = sweep_status.startswith("ok") and value is not None and value <= bound
+            rows.append(CheckRow(scenario.name, key, value, bound, ok, sweep_status, sweep_seconds))
+            continue
         value = None if key == "min_dobc_improvement" and off is None else read(on, off)
         ok = status == "ok" and value is not None and (value <= bound if kind == "max" else value >= bound)
         rows.append(CheckRow(scenario.name, key, value, bound, ok, status, seconds))
     return rows
+
+
+def _sweep_values(scenario: Scenario, should_stop) -> dict:
+    """Run the scenario's ``[sweep]``: p95 of rms after transient and the count of runs not ok."""
+    import time
+
+    import numpy as np
+
+    from .sim.sweep import check_points, make_points, sweep_rows
+    from .spec.points import plan_points
+
+    if scenario.sweep is None:
+        return {"max_p95_rms_after_transient": None, "max_failed_runs": None, "status": "no [sweep] table", "seconds": 0.0}
+    started = time.perf_counter()
+    plan = plan_points(scenario.sweep.seeds, scenario.sweep.set)
+    points = make_points(scenario, plan)
+    for kind in {p.scenario.plant.kind for p in points}:
+        check_points([p for p in points if p.scenario.plant.kind == kind], kind, allow_unproven=False)
+    rows, stopped = sweep_rows(points, should_stop=should_stop)
+    seconds = time.perf_counter() - started
+    ok = [r["rms_after_transient"] for r in rows.values() if r["status"] == "ok" and r["rms_after_transient"] is not None]
+    failed = len(points) - sum(r["status"] == "ok" for r in rows.values())
+    return {
+        "max_p95_rms_after_transient": float(np.percentile(ok, 95)) if ok else None,
+        "max_failed_runs": float(failed),
+        "status": f"interrupted by {stopped}" if stopped else f"ok ({len(points)} runs)",
+        "seconds": seconds,
+    }
 
 
 def format_rows(rows: list[CheckRow]) -> str:
