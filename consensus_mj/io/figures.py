@@ -13,7 +13,7 @@ import numpy as np
 from ..colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
 from .outputs import OutputError
 
-__all__ = ["plot_run_dir"]
+__all__ = ["plot_run_dir", "plot_sweep_dir"]
 
 
 
@@ -49,6 +49,8 @@ def plot_run_dir(run_dir: Path, out: Path | None = None, *, quiet: bool = False)
     except ImportError:
         raise OutputError("consensus-mj plot needs matplotlib: python -m pip install -e '.[plot]'") from None
     run_dir = Path(run_dir)
+    if (run_dir / "runs.csv").is_file():  # a sweep directory
+        return plot_sweep_dir(run_dir, out, quiet=quiet)
     out = Path(out) if out is not None else run_dir / "figures"
     runs = _load(run_dir)
     try:
@@ -116,3 +118,53 @@ def _save(fig, path: Path) -> Path:
     except OSError as error:
         raise OutputError(f"{path}: cannot write ({error.strerror or error})") from None
     return path
+
+
+def plot_sweep_dir(sweep_dir: Path, out: Path | None = None, *, quiet: bool = False) -> int:
+    """A sweep directory: a histogram per metric, and per swept key a box plot of each metric against its values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .sweepout import read_runs_csv
+
+    sweep_dir = Path(sweep_dir)
+    out = Path(out) if out is not None else sweep_dir / "figures"
+    header, rows = read_runs_csv(sweep_dir / "runs.csv")
+    keys = header[: header.index("seed")]
+    metrics = [c for c in header[header.index("status") + 1 :] if c != "wall_time_s"]
+    ok = [r for r in rows if r.get("status") == "ok"]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OutputError(f"{out}: cannot create directory ({error.strerror or error})") from None
+
+    def values(selected, metric):
+        return np.array([float(r[metric]) for r in selected if r.get(metric) not in (None, "")], dtype=float)
+
+    written = []
+    for metric in metrics:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        data = values(ok, metric)
+        if data.size:
+            ax.hist(data, bins=min(40, max(5, data.size // 4)), color="#4c72b0", alpha=0.85)
+        ax.set_xlabel(metric)
+        ax.set_ylabel("runs")
+        ax.set_title(f"{metric}: {data.size} runs ok of {len(rows)}")
+        ax.grid(alpha=0.3)
+        written.append(_save(fig, out / f"hist_{metric}.png"))
+        for key in keys:
+            levels = list(dict.fromkeys(r[key] for r in rows))
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            ax.boxplot([values([r for r in ok if r[key] == level], metric) for level in levels])
+            ax.set_xticks(range(1, len(levels) + 1), levels)
+            ax.set_xlabel(key)
+            ax.set_ylabel(metric)
+            ax.grid(alpha=0.3)
+            safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in key)
+            written.append(_save(fig, out / f"box_{metric}_by_{safe}.png"))
+        plt.close("all")
+    if not quiet:
+        print(f"wrote {out}/: {', '.join(p.name for p in written)}")
+    return 0
