@@ -280,3 +280,18 @@ def test_json_schema_is_valid_and_strict():
     for name, table in schema["$defs"].items():
         if table.get("type") == "object":
             assert table.get("additionalProperties") is False, name
+
+
+# ------------------------------------------------------------ sweeps ---
+
+
+def test_the_sweep_table_and_sweep_bounds_are_validated():
+    extra = '\nmax_p95_rms_after_transient = 0.03\nmax_failed_runs = 0\n\n[sweep]\nseeds = "1-8"\nset = { "controller.gamma" = [1.0, 2.0] }\n'
+    s = parse_scenario(BASE + extra, source="t.toml")
+    assert s.sweep.seeds == "1-8" and s.sweep.set == (("controller.gamma", (1.0, 2.0)),)
+    assert s.regression["max_p95_rms_after_transient"] == 0.03 and s.regression["max_failed_runs"] == 0
+    assert s.replace(seed=2).sweep == s.sweep
+    refused("[plant]", '[sweep]\nseeds = "x"\n\n[plant]', r"sweep.seeds: expected a name matching")
+    refused("[plant]", '[sweep]\nseeds = "1-2"\nsteps = 3\n\n[plant]', r"sweep.steps: unknown key")
+    refused("[plant]", '[sweep]\nset = {}\n\n[plant]', r"sweep.seeds: missing")
+    refused("max_settling_time = 37.1", "max_failed_runs = -1", r"regression.max_failed_runs: expected an integer >= 0")

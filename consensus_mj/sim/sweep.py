@@ -73,13 +73,14 @@ def structure_key(s: Scenario, plant: str) -> tuple:
     )
 
 
-def make_batches(points: list[SweepPoint], plant: str, *, workers: int, agents_per_batch: int = AGENTS_PER_BATCH) -> list[list[SweepPoint]]:
+def make_batches(points: list[SweepPoint], plant: str, *, workers: int, agents_per_batch: int | None = None) -> list[list[SweepPoint]]:
     """Group ``points`` by :func:`structure_key` and cut the groups into batches.
 
     A batch holds at most ``agents_per_batch`` agents (at least one point),
     and a group is cut into at least ``workers`` batches when it has that many
     points, so that every worker has work.
     """
+    agents_per_batch = AGENTS_PER_BATCH if agents_per_batch is None else agents_per_batch
     groups: dict[tuple, list[SweepPoint]] = {}
     for point in points:
         groups.setdefault(structure_key(point.scenario, plant), []).append(point)
