@@ -309,8 +309,47 @@ def _analyze(args) -> int:
             f"{'negative definite' if obs['lemma7_negative_definite'] else 'not negative definite'}"
             " (Hurwitz is what (24) needs; docs/theory.md)"
         )
+    _print_sampled(report)
     print(f"verdict: {report['verdict']}")
     return 0
+
+
+def _fmt_opt(value, spec: str = ".4g") -> str:
+    """A number, "inf", or "n/a" for a quantity not computed (size limit)."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if value == float("inf"):
+        return "inf"
+    if value == float("-inf"):
+        return "-inf"
+    return f"{value:{spec}}"
+
+
+def _print_sampled(report: dict) -> None:
+    """The sampled-data / continuous / switching sections of ``analyze`` as a table."""
+    sd, ct, sw = report["sampled_data"], report["continuous"], report["switching"]
+    print(
+        f"sampled data: control period {sd['control_period']:g} s, intersample {sd['intersample']!r}, "
+        f"plant: {sd['plant']}; schedule: {sd['schedule']}"
+    )
+    rows = [
+        ["gamma bound per mode", _fmt_opt(ct["theorem4_bound_exact"]), _fmt_opt(sd["gamma_bound_per_mode"])],
+        ["gamma bound for the schedule", _fmt_opt(ct["gamma_bound_schedule"]), _fmt_opt(sd["gamma_bound_schedule"])],
+        ["growth rate at gamma [1/s]", _fmt_opt(ct["schedule_growth_rate_per_s"]), _fmt_opt(sd["schedule_growth_rate_per_s"])],
+        ["common quadratic Lyapunov fn", _fmt_opt(sw["cqlf_continuous"]), _fmt_opt(sw["cqlf_sampled"])],
+    ]
+    print(_table(["", "continuous (paper)", "sampled (runs)"], rows, align="<>>"))
+    radii = ", ".join(
+        f"{m['name']} {r:.6f}" for m, r in zip(report["modes"], sd["spectral_radius_per_mode"]) if m["used"]
+    )
+    print(f"sampled spectral radius per mode: {radii}")
+    print(
+        f"dwell-time certificate (sampled): {_fmt_opt(sw['dwell_time_s'])} s; "
+        f"shortest dwell in the run: {_fmt_opt(sw['min_dwell_in_run_s'])} s "
+        "(n/a: not computed above the size limits, docs/sampled_data.md)"
+    )
 
 
 def _table(header: list[str], rows: list[list[str]], *, align: str) -> str:

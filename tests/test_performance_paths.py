@@ -11,13 +11,14 @@ from consensus_mj.sim.metrics import MetricsAccumulator, tracking_metrics
 from consensus_mj.spec.scenario import ScenarioError
 
 
+@pytest.mark.parametrize("intersample", ["hold", "model"])
 @pytest.mark.parametrize("implementation", [SampledDOBC, StructuredDOBC])
 @pytest.mark.parametrize("name, dobc", [("paper-case2-dobc", True), ("paper-case2-dobc", False), ("planar-team", True), ("swarm-100", True)])
-def test_compiled_controllers_equal_the_reference(implementation, name, dobc):
+def test_compiled_controllers_equal_the_reference(implementation, name, dobc, intersample):
     scenario = load_scenario(name)
     setup = scenario.realize()
     params = dict(graphs=setup.graphs, reference=setup.reference, exosystem=scenario.exosystem, K=scenario.K,
-                  gamma=scenario.gamma, control_period=scenario.control_period, observer=dobc)
+                  gamma=scenario.gamma, control_period=scenario.control_period, observer=dobc, intersample=intersample)
     reference, fast = DOBCController(**params), implementation(**params)
     n, A, steps = scenario.n_agents, scenario.n_axes, 1200  # 12 s: two switches in the paper scenarios
     x = setup.initial_positions.copy()

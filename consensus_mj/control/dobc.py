@@ -22,6 +22,23 @@ Sampling (the only approximation). The controller samples positions every
   (the per-step residual ``expm(W h) - expm(F h) + G_F K C G_W / h`` is
   O(h^3), ``G_W = int_0^h expm(W s) ds``).
   The update at ``t_{k+1}`` uses data up to ``t_{k+1}``: it is causal.
+
+Intersample (``intersample``). ``"hold"`` is the above: the command is law
+(26) at the sample. ``"model"`` holds instead the interval mean of the
+continuous law (26) over ``[t_k, t_k + h)`` as the controller can predict it
+from its own models (no extra communication):
+
+* leader velocity: ``v(t) = v_k + [v0(t) - v0(t_k)] + gamma c_k (t - t_k)``
+  (``u0`` known analytically, ``c`` held), so its mean is
+  ``v_k + rho_k + (gamma h / 2) c_k`` with
+  ``rho_k = (x0(t_{k+1}) - x0(t_k)) / h - v0(t_k)`` (a double integral of ``u0``);
+* disturbance: ``xihat`` propagated by the exosystem model ``W``, mean
+  ``dhat = C G_W xihat_k / h``, ``G_W = int_0^h expm(W s) ds``.
+
+So ``u_k = (1 + gamma h / 2) c_k + v_k + rho_k - C G_W xihat_k / h``; the ``v``
+and observer updates are unchanged. On the ideal plant the reference then
+drops out of the error dynamics exactly (docs/sampled_data.md,
+:mod:`consensus_mj.model.sampled`).
 """
 
 from __future__ import annotations
@@ -149,6 +166,31 @@ def discrete_observer(exosystem: Exosystem, K: np.ndarray, h: float, *, enabled:
     return transition, integral @ K
 
 
+INTERSAMPLE_MODES = ("hold", "model")
+
+
+def intersample_terms(exosystem: Exosystem, gamma: float, h: float, intersample: str) -> tuple[float, np.ndarray]:
+    """``(kappa, D)`` of the held command ``u = kappa c + v + rho - D xihat``.
+
+    ``"hold"``: ``(1, C)``; ``"model"``: ``(1 + gamma h / 2, C G_W / h)``.
+    """
+    if intersample not in INTERSAMPLE_MODES:
+        raise ValueError(f"intersample must be one of {', '.join(INTERSAMPLE_MODES)}, got {intersample!r}")
+    if intersample == "hold":
+        return 1.0, np.array(exosystem.C, dtype=float)
+    return 1.0 + gamma * h / 2.0, exosystem.C @ expm_and_integral(exosystem.W, h)[1] / h
+
+
+def reference_hold_means(reference: Reference, h: float, n_steps: int) -> np.ndarray:
+    """``rho_k = (x0(t_{k+1}) - x0(t_k)) / h - v0(t_k)`` for ``k = 0..n_steps``, shape (K + 1, A).
+
+    The mean of ``v0(t) - v0(t_k)`` over the hold ``[t_k, t_k + h)``.
+    """
+    t = np.arange(n_steps + 2) * h
+    x0 = reference.position(t)
+    return np.diff(x0, axis=0) / h - reference.velocity_at(t[:-1])
+
+
 def reference_samples(reference: Reference, h: float, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """``x0(t_k)`` and ``v0(t_k) - v0(t_{k-1})`` (0 at k = 0) for ``k = 0..n_steps``; shapes (K + 1, A)."""
     t = np.arange(n_steps + 1) * h
@@ -191,6 +233,8 @@ class DOBCController:
         Hold interval ``h`` [s].
     observer : bool
         False runs law (7) with ``dhat = 0`` (the paper's Figure 3 case).
+    intersample : {"hold", "model"}
+        What the held command is (module docstring).
     """
 
     def __init__(
@@ -203,15 +247,18 @@ class DOBCController:
         gamma: float,
         control_period: float,
         observer: bool,
+        intersample: str = "hold",
     ) -> None:
         self.graphs = tuple(graphs)
         self.reference = reference
         self.exosystem = exosystem
+        self.intersample = intersample
         self.K = np.array(K, dtype=float).reshape(-1)
         self.gamma = float(gamma)
         self.h = float(control_period)
         self.observer = bool(observer)
         self._transition, self._input_gain = discrete_observer(exosystem, self.K, self.h)
+        self._kappa, self._D = intersample_terms(exosystem, self.gamma, self.h, intersample)
 
     def reset(self, x0: np.ndarray, n_steps: int) -> None:
         """Zero initial estimates: ``v_i(0) = 0`` and ``xihat_i(0) = 0``; ``x0`` is (n, A)."""
@@ -269,7 +316,11 @@ class DOBCController:
                 )
         consensus = consensus_term(self.graphs[mode], x, self.reference.position(t))
         d_hat = self.exosystem.output(self.xi_hat)
-        u = control_law(consensus, self.v, d_hat)
+        if self.intersample == "model":
+            rho = (self.reference.position(t + self.h) - self.reference.position(t)) / self.h - self.reference.velocity_at(t)
+            u = control_law(self._kappa * consensus, self.v + rho[None, :], self.xi_hat @ self._D)
+        else:
+            u = control_law(consensus, self.v, d_hat)
         self._state = (t, np.array(x, copy=True), u, consensus)
         return ControllerOutput(u=u, v=self.v, d_hat=d_hat)
 
@@ -288,16 +339,24 @@ class _LinearDOBC:
         gamma: float,
         control_period: float,
         observer: bool,
+        intersample: str = "hold",
     ) -> None:
         self.graphs = tuple(graphs)
         self.reference = reference
         self.h = float(control_period)
+        self.intersample = intersample
         self.n, self.m = self.graphs[0].n_agents, exosystem.order
         transition, g = discrete_observer(exosystem, K, self.h, enabled=observer)
+        self._kappa, self._D = intersample_terms(exosystem, float(gamma), self.h, intersample)
         self._build(exosystem.C, transition, g, float(gamma) * self.h)
 
     def _build(self, C: np.ndarray, transition: np.ndarray, g: np.ndarray, gh: float) -> None:
         raise NotImplementedError
+
+    def _hold_means(self, n_steps: int) -> np.ndarray:
+        """``rho_k`` per sample (zeros for "hold"), shape (K + 1, A)."""
+        rho = reference_hold_means(self.reference, self.h, n_steps)
+        return rho if self.intersample == "model" else np.zeros_like(rho)
 
     @property
     def x_ref(self) -> np.ndarray:
@@ -311,12 +370,13 @@ class SampledDOBC(_LinearDOBC):
     Per topology mode, law (26), the ``v`` update and observer (21) are
     together a linear time-invariant update. With, per axis (columns),
 
-    ``Y = [v_{k-1}; xihat_{k-1}; x_{k-1}; u_{k-1}; x_k; x0(t_k); v0(t_k) - v0(t_{k-1})]``
+    ``Y = [v_{k-1}; xihat_{k-1}; x_{k-1}; u_{k-1}; x_k; x0(t_k); v0(t_k) - v0(t_{k-1}); rho_k; rho_{k-1}]``
 
     (``xihat`` agent-major, ``n m`` rows), one product ``Z = G_sigma @ Y``
     gives ``Z = [v_k; xihat_k; x_k; u_k; dhat_k]``, whose first rows are the
     next step's state. The previous consensus term is recovered from the
-    state, ``c_{k-1} = u_{k-1} - v_{k-1} + C xihat_{k-1}``, so ``G`` depends on
+    state, ``c_{k-1} = (u_{k-1} - v_{k-1} - rho_{k-1} + D xihat_{k-1}) / kappa``
+    (``intersample``: ``kappa``, ``D``, ``rho`` in the module docstring), so ``G`` depends on
     the mode only through the ``u_k`` rows. ``G`` is dense for small teams and
     CSR for large ones: the work per step is linear in the number of edges.
 
@@ -334,18 +394,25 @@ class SampledDOBC(_LinearDOBC):
         Gk = sp.kron(I, g.reshape(m, 1), format="csr")  # (n m, n)
         ones = sp.csr_matrix(np.ones((n, 1)))
         zero_col = sp.csr_matrix((n, 1))
-        # Columns: v, xihat, x_prev, u_prev, x_k, x_ref, dv0.
-        V = sp.hstack([(1 - gh) * I, gh * Cm, Z_nn, gh * I, Z_nn, zero_col, ones])
-        Xi = sp.hstack([sp.csr_matrix((n * m, n)), Phi, Gk / h, Gk, -Gk / h, sp.csr_matrix((n * m, 1)), sp.csr_matrix((n * m, 1))])
-        Xk = sp.hstack([Z_nn, sp.csr_matrix((n, n * m)), Z_nn, Z_nn, I, zero_col, zero_col])
+        kappa = self._kappa
+        Dm = sp.kron(I, self._D.reshape(1, m), format="csr")  # (n, n m): the dhat the command subtracts
+        z1 = lambda rows: sp.csr_matrix((rows, 1))  # noqa: E731
+        # Columns: v, xihat, x_prev, u_prev, x_k, x_ref, dv0, rho_k, rho_{k-1};
+        # c_{k-1} = (u_{k-1} - v_{k-1} - rho_{k-1} + D xihat_{k-1}) / kappa.
+        gk = gh / kappa
+        V = sp.hstack([(1 - gk) * I, gk * Dm, Z_nn, gk * I, Z_nn, zero_col, ones, zero_col, -gk * ones])
+        Xi = sp.hstack([sp.csr_matrix((n * m, n)), Phi, Gk / h, Gk, -Gk / h] + [z1(n * m)] * 4)
+        Xk = sp.hstack([Z_nn, sp.csr_matrix((n, n * m)), Z_nn, Z_nn, I] + [zero_col] * 4)
         D = Cm @ Xi
-        self.rows_in = 4 * n + n * m + 2
+        Du = Dm @ Xi
+        rho = sp.hstack([sp.csr_matrix((n, 4 * n + n * m + 2)), ones, zero_col])
+        self.rows_in = 4 * n + n * m + 4
         self._maps = []
         for graph in self.graphs:
             Lbar = graph.pinned_laplacian
             b = sp.csr_matrix(graph.pinning.reshape(n, 1))
-            pin = sp.hstack([sp.csr_matrix((n, 4 * n + n * m)), b, zero_col])
-            U = -(Lbar @ Xk) + pin + V - D
+            pin = sp.hstack([sp.csr_matrix((n, 4 * n + n * m)), b, zero_col, zero_col, zero_col])
+            U = kappa * (pin - Lbar @ Xk) + V + rho - Du
             G = sp.vstack([V, Xi, Xk, U, D], format="csr")
             self._maps.append(G.toarray() if n <= self.DENSE_MAX_AGENTS else G)
 
@@ -365,10 +432,12 @@ class SampledDOBC(_LinearDOBC):
         # x_{-1} = x_0 and u_{-1} = 0 with zero estimates make step 0 law (26) at zero state.
         self._buffers[0][n + nm : 2 * n + nm] = x0
         x_ref, dv0 = reference_samples(self.reference, self.h, n_steps)
-        self._inputs = np.ascontiguousarray(np.stack([x_ref, dv0], axis=1))  # (K + 1, 2, A)
+        rho = self._hold_means(n_steps)
+        rho_prev = np.vstack([np.zeros((1, rho.shape[1])), rho[:-1]])
+        self._inputs = np.ascontiguousarray(np.stack([x_ref, dv0, rho, rho_prev], axis=1))  # (K + 1, 4, A)
         self._x_ref = x_ref
         self._x_rows = slice(3 * n + nm, 4 * n + nm)
-        self._input_rows = slice(4 * n + nm, 4 * n + nm + 2)
+        self._input_rows = slice(4 * n + nm, 4 * n + nm + 4)
         self._out_rows = 4 * n + nm
         self.rows = {
             "v": slice(0, n),
@@ -420,9 +489,9 @@ class StructuredDOBC(_LinearDOBC):
     Every (agent, axis) pair carries the local state
     ``s = [v, xihat (m), x_{k-1}, u_{k-1}]``; the only coupling between
     agents is the consensus term. One step is a small dense map ``M``
-    (identical for every pair and mode) applied to ``[s, x_k, dv0]`` as one
-    ``(n A, m + 5) @ (m + 5, m + 4)`` product, plus
-    ``u += -L_bar x_k + b x0(t_k)`` with the mode's ``L_bar`` (dense up to
+    (identical for every pair and mode) applied to ``[s, x_k, dv0, rho_k, rho_{k-1}]`` as one
+    ``(n A, m + 7) @ (m + 7, m + 4)`` product, plus
+    ``u += kappa (-L_bar x_k + b x0(t_k))`` with the mode's ``L_bar`` (dense up to
     256 agents, CSR beyond): O(n + edges) per step.
 
     Parameters are those of :class:`DOBCController`. Output blocks are
@@ -434,14 +503,17 @@ class StructuredDOBC(_LinearDOBC):
     def _build(self, C: np.ndarray, transition: np.ndarray, g: np.ndarray, gh: float) -> None:
         n, m, h = self.n, self.m, self.h
         q = m + 3  # local state: v, xihat, x_prev, u_prev
-        # Input columns: v | xihat (m) | x_prev | u_prev | x_k | dv0.
-        M_v = np.concatenate([[1 - gh], gh * C, [0.0, gh, 0.0, 1.0]])
-        M_xi = np.hstack([np.zeros((m, 1)), transition, (g / h)[:, None], g[:, None], (-g / h)[:, None], np.zeros((m, 1))])
-        M_x = np.zeros(q + 2)
+        kappa, Dr = self._kappa, self._D
+        gk = gh / kappa  # c_{k-1} = (u_{k-1} - v_{k-1} - rho_{k-1} + D xihat_{k-1}) / kappa
+        # Input columns: v | xihat (m) | x_prev | u_prev | x_k | dv0 | rho_k | rho_{k-1}.
+        M_v = np.concatenate([[1 - gk], gk * Dr, [0.0, gk, 0.0, 1.0, 0.0, -gk]])
+        M_xi = np.hstack([np.zeros((m, 1)), transition, (g / h)[:, None], g[:, None], (-g / h)[:, None], np.zeros((m, 3))])
+        M_x = np.zeros(q + 4)
         M_x[q] = 1.0
         M_d = C @ M_xi
-        M_u = M_v - M_d  # plus the consensus term, added per mode
-        M = np.vstack([M_v, M_xi, M_x, M_u, M_d])  # (q + 1, q + 2): outputs v, xihat, x, u, dhat
+        M_u = M_v - Dr @ M_xi  # plus kappa times the consensus term, added per mode
+        M_u[q + 2] += 1.0  # rho_k
+        M = np.vstack([M_v, M_xi, M_x, M_u, M_d])  # (q + 1, q + 4): outputs v, xihat, x, u, dhat
         self._M_T = np.ascontiguousarray(M.T)
         self.q = q
         self.columns = {"v": 0, "x": m + 1, "u": m + 2, "d_hat": m + 3}
@@ -455,13 +527,16 @@ class StructuredDOBC(_LinearDOBC):
         n, q = self.n, self.q
         n_axes = np.shape(x0)[1]
         self.n_axes = n_axes
-        self._in = np.zeros((n * n_axes, q + 2))
+        self._in = np.zeros((n * n_axes, q + 4))
         self._out = np.zeros((n * n_axes, q + 1))
         self._in[:, q - 2] = np.asarray(x0).reshape(-1)  # x_{-1} = x_0, u_{-1} = 0
         self._x_in = self._in[:, q].reshape(n, n_axes)
         self._dv0_in = self._in[:, q + 1].reshape(n, n_axes)
+        self._rho_in = self._in[:, q + 2].reshape(n, n_axes)
+        self._rho_prev_in = self._in[:, q + 3].reshape(n, n_axes)
         self._u_out = self._out[:, self.columns["u"]].reshape(n, n_axes)
         self._x_ref, self._dv0 = reference_samples(self.reference, self.h, n_steps)
+        self._rho = self._hold_means(n_steps)
 
     @property
     def output_shape(self) -> tuple[int, int]:
@@ -483,8 +558,13 @@ class StructuredDOBC(_LinearDOBC):
             self._in[:, : self.q] = self._out[:, : self.q]
         self._x_in[...] = x
         self._dv0_in[...] = self._dv0[k]
+        self._rho_in[...] = self._rho[k]
+        self._rho_prev_in[...] = self._rho[k - 1] if k else 0.0
         np.matmul(self._in, self._M_T, out=self._out)
-        self._u_out += self._pinning[mode] * self._x_ref[k] - self._laplacians[mode] @ x
+        if self._kappa == 1.0:
+            self._u_out += self._pinning[mode] * self._x_ref[k] - self._laplacians[mode] @ x
+        else:
+            self._u_out += self._kappa * (self._pinning[mode] * self._x_ref[k] - self._laplacians[mode] @ x)
         return self._out
 
 

@@ -453,22 +453,39 @@ def continuous_gamma_bound_schedule(laplacians: dict, segments: Segments, h: flo
 # ---------------------------------------------------------------- switching --
 
 
-def _cqlf(mats: list[np.ndarray], *, discrete: bool, margin: float) -> bool | None:
-    """Feasibility of ``P >= I``, ``A^T P A - P <= -margin P`` (discrete) / ``A^T P + P A <= -margin P`` for all A."""
+def _cqlf(mats: list[np.ndarray], *, discrete: bool, margin: float, scale: float = 1.0) -> bool | None:
+    """Feasibility of ``P >= I``, ``(A^T P A - P) / scale <= -margin P`` (discrete) / ``A^T P + P A <= -margin P`` for all A.
+
+    The solver's ``P`` is then checked as a certificate with strict inequalities (no margin)."""
     import cvxpy as cp  # lazy: only the switching certificates need it
 
     dim = mats[0].shape[0]
     P = cp.Variable((dim, dim), symmetric=True)
     constraints = [P >> np.eye(dim)]
     for A in mats:
-        expr = A.T @ P @ A - (1.0 - margin) * P if discrete else A.T @ P + P @ A + margin * P
+        # Discrete: (A^T P A - P) / h_scale, scaled like the continuous form (A = I + O(h)).
+        expr = (A.T @ P @ A - P) / scale + margin * P if discrete else A.T @ P + P @ A + margin * P
         constraints.append((expr + expr.T) / 2 << 0)
     problem = cp.Problem(cp.Minimize(cp.trace(P)), constraints)
-    try:
-        problem.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            return False
+    if P.value is None or problem.status not in ("optimal", "optimal_inaccurate"):
         return False
-    return problem.status in ("optimal", "optimal_inaccurate") and P.value is not None
+    # Check the solver's P exactly as a certificate (strict inequalities, no margin).
+    Pv = (P.value + P.value.T) / 2
+    if np.linalg.eigvalsh(Pv)[0] <= 0:
+        return False
+    for A in mats:
+        Q = A.T @ Pv @ A - Pv if discrete else A.T @ Pv + Pv @ A
+        if np.linalg.eigvalsh((Q + Q.T) / 2)[-1] >= 0:
+            return False
+    return True
 
 
 def cqlf_continuous(gamma: float, laplacians: list, *, margin: float = 1e-4) -> bool | None:
@@ -479,7 +496,7 @@ def cqlf_continuous(gamma: float, laplacians: list, *, margin: float = 1e-4) -> 
     return _cqlf([continuous_matrix(L, gamma) for L in laplacians], discrete=False, margin=margin)
 
 
-def cqlf_sampled(loop: SampledLoop, laplacians: list, *, margin: float = 1e-6) -> bool | None:
+def cqlf_sampled(loop: SampledLoop, laplacians: list, *, margin: float = 1e-4) -> bool | None:
     """A common quadratic Lyapunov function for the sampled maps of all given modes; None above :data:`LMI_MAX_DIM`.
 
     (For the ideal plant the triangular ``eps`` block is left out: a CQLF of the
@@ -489,7 +506,7 @@ def cqlf_sampled(loop: SampledLoop, laplacians: list, *, margin: float = 1e-6) -
     n = laplacians[0].shape[0]
     if n * M0.shape[0] > LMI_MAX_DIM:
         return None
-    return _cqlf([mode_matrix(L, M0, M1) for L in laplacians], discrete=True, margin=margin)
+    return _cqlf([mode_matrix(L, M0, M1) for L in laplacians], discrete=True, margin=margin, scale=loop.h)
 
 
 def dwell_time_s(loop: SampledLoop, laplacians: list) -> float | None:

@@ -97,7 +97,7 @@ def prepare(
     if kind == "mujoco":
         physics_substeps(scenario)
     setup = realize(scenario)
-    proof = prove(setup)
+    proof = prove(setup, plant=kind)
     gate(proof, allow_unproven=allow_unproven)
     overrides = {k: v for k, v in (("plant", plant), ("seed", seed), ("duration", duration)) if v is not None}
     return Prepared(scenario=scenario, setup=setup, proof=proof, plant=kind, allow_unproven=allow_unproven, overrides=overrides)
@@ -107,9 +107,14 @@ def prepare_setup(setup: Setup, *, plant: str = "ideal", allow_unproven: bool = 
     """A :class:`Prepared` from an already realized set-up (tests, sweeps), proven and gated."""
     if plant == "mujoco":
         physics_substeps(setup.scenario)
-    proof = prove(setup)
+    proof = prove(setup, plant=plant)
     gate(proof, allow_unproven=allow_unproven)
     return Prepared(scenario=setup.scenario, setup=setup, proof=proof, plant=plant, allow_unproven=allow_unproven)
+
+
+def intersample_of(scenario: Scenario) -> str:
+    """``controller.intersample`` ("hold" or "model"; the spec key may not exist yet: "hold")."""
+    return getattr(scenario, "intersample", "hold")
 
 
 def make_plant(setup: Setup, kind: str) -> Plant:
@@ -168,6 +173,7 @@ def execute(
         gamma=s.gamma,
         control_period=s.control_period,
         observer=observer,
+        intersample=intersample_of(s),
     )
     n_steps = s.n_control_steps()
     x_ref, _ = reference_samples(setup.reference, s.control_period, n_steps)
