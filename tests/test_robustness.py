@@ -26,7 +26,8 @@ def _cli(tmp_path, *args, timeout=300):
 @pytest.mark.parametrize(
     "label, edits, args",
     [
-        ("gamma at 0.999 of the bound", [("gamma = 2.0", "gamma = 14.5594")], ["--plant", "ideal", "--duration", "4"]),
+        # 0.999 of the sampled-data bound 11.3118 of mode a (h = 10 ms, hold, ideal plant; 4 s: mode a only)
+        ("gamma at 0.999 of the sampled bound", [("gamma = 2.0", "gamma = 11.3004")], ["--plant", "ideal", "--duration", "4"]),
         ("1e-4 s physics step", [("timestep = 0.002 ", "timestep = 0.0001 ")], ["--duration", "1"]),
         ("1000 agents", [("agents = 4", "agents = 1000")], ["--duration", "1", "--no-record"]),
     ],
@@ -44,6 +45,8 @@ def test_extreme_but_valid_inputs_run_or_are_refused_with_a_reason(tmp_path, lab
     path.write_text(text)
     proc = _cli(tmp_path, "run", str(path), "--out", str(tmp_path / "out"), *args)
     assert proc.returncode in (0, 2, 3), proc.stderr
+    if label.startswith("gamma at 0.999"):
+        assert proc.returncode == 0, proc.stderr
     if proc.returncode == 2:
         assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     else:

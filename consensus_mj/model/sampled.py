@@ -108,6 +108,7 @@ __all__ = [
     "continuous_matrix",
     "continuous_schedule_growth_rate",
     "continuous_gamma_bound_schedule",
+    "common_quadratic_lyapunov",
     "cqlf_continuous",
     "cqlf_sampled",
     "dwell_time_s",
@@ -453,7 +454,7 @@ def continuous_gamma_bound_schedule(laplacians: dict, segments: Segments, h: flo
 # ---------------------------------------------------------------- switching --
 
 
-def _cqlf(mats: list[np.ndarray], *, discrete: bool, margin: float, scale: float = 1.0) -> bool | None:
+def common_quadratic_lyapunov(mats: list[np.ndarray], *, discrete: bool, margin: float, scale: float = 1.0) -> bool | None:
     """Feasibility of ``P >= I``, ``(A^T P A - P) / scale <= -margin P`` (discrete) / ``A^T P + P A <= -margin P`` for all A.
 
     The solver's ``P`` is then checked as a certificate with strict inequalities (no margin)."""
@@ -493,7 +494,7 @@ def cqlf_continuous(gamma: float, laplacians: list, *, margin: float = 1e-4) -> 
     n = laplacians[0].shape[0]
     if 2 * n > LMI_MAX_DIM:
         return None
-    return _cqlf([continuous_matrix(L, gamma) for L in laplacians], discrete=False, margin=margin)
+    return common_quadratic_lyapunov([continuous_matrix(L, gamma) for L in laplacians], discrete=False, margin=margin)
 
 
 def cqlf_sampled(loop: SampledLoop, laplacians: list, *, margin: float = 1e-4) -> bool | None:
@@ -506,7 +507,7 @@ def cqlf_sampled(loop: SampledLoop, laplacians: list, *, margin: float = 1e-4) -
     n = laplacians[0].shape[0]
     if n * M0.shape[0] > LMI_MAX_DIM:
         return None
-    return _cqlf([mode_matrix(L, M0, M1) for L in laplacians], discrete=True, margin=margin, scale=loop.h)
+    return common_quadratic_lyapunov([mode_matrix(L, M0, M1) for L in laplacians], discrete=True, margin=margin, scale=loop.h)
 
 
 def dwell_time_s(loop: SampledLoop, laplacians: list) -> float | None:
