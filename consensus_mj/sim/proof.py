@@ -171,11 +171,11 @@ def prove(setup: Setup, *, plant: str = "ideal") -> Proof:
         if growth is None and max_radius < 1.0:
             reason = (f"the sampled loop is not certified for its schedule ({len(setup.graphs[0].pinning)} agents: "
                       f"the schedule product and dwell-time certificate are not computed above the size limits, docs/sampled_data.md)")
-            problems.append("sampled-data loop not certified for its schedule (too large for the product)")
+            problems.append(f"gamma = {s.gamma:g}: sampled-data loop not certified for its schedule (too large for the product)")
         else:
             reason = None
             problems.append(
-                f"sampled-data loop unstable for its schedule (growth {growth if growth is not None else float('nan'):.4g}/s, "
+                f"gamma = {s.gamma:g}: sampled-data loop unstable for its schedule (growth {growth if growth is not None else float('nan'):.4g}/s, "
                 f"max per-mode rho {max_radius:.6g})"
             )
         if refusal is None:
