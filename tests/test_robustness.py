@@ -26,7 +26,8 @@ def _cli(tmp_path, *args, timeout=300):
 @pytest.mark.parametrize(
     "label, edits, args",
     [
-        ("gamma at 0.999 of the bound", [("gamma = 2.0", "gamma = 14.5594")], ["--plant", "ideal", "--duration", "4"]),
+        # 0.999 of the sampled-data bound 11.3118 of mode a (h = 10 ms, hold, ideal plant; 4 s: mode a only)
+        ("gamma at 0.999 of the sampled bound", [("gamma = 2.0", "gamma = 11.3004")], ["--plant", "ideal", "--duration", "4"]),
         ("1e-4 s physics step", [("timestep = 0.002 ", "timestep = 0.0001 ")], ["--duration", "1"]),
         ("1000 agents", [("agents = 4", "agents = 1000")], ["--duration", "1", "--no-record"]),
     ],

@@ -105,7 +105,7 @@ def prepare(
     setup = realize(scenario)
     loaded = time.perf_counter()
     ensure_eigenvalues(setup.graphs)
-    proof = prove(setup)
+    proof = prove(setup, plant=kind)
     log.debug("load and realize %.3f s, proof %.3f s: %s", loaded - started, time.perf_counter() - loaded, proof.verdict)
     gate(proof, allow_unproven=allow_unproven)
     overrides = {k: v for k, v in (("plant", plant), ("seed", seed), ("duration", duration)) if v is not None}
@@ -117,9 +117,14 @@ def prepare_setup(setup: Setup, *, plant: str = "ideal", allow_unproven: bool = 
     if plant == "mujoco":
         physics_substeps(setup.scenario)
     ensure_eigenvalues(setup.graphs)
-    proof = prove(setup)
+    proof = prove(setup, plant=plant)
     gate(proof, allow_unproven=allow_unproven)
     return Prepared(scenario=setup.scenario, setup=setup, proof=proof, plant=plant, allow_unproven=allow_unproven)
+
+
+def intersample_of(scenario: Scenario) -> str:
+    """``controller.intersample`` ("hold" or "model"; the spec key may not exist yet: "hold")."""
+    return getattr(scenario, "intersample", "hold")
 
 
 def make_plant(setup: Setup, kind: str) -> Plant:
@@ -182,6 +187,7 @@ def execute(
         gamma=s.gamma,
         control_period=s.control_period,
         observer=observer,
+        intersample=intersample_of(s),
     )
     n_steps = s.n_control_steps()
     x_ref, _ = reference_samples(setup.reference, s.control_period, n_steps)
