@@ -26,6 +26,7 @@ from __future__ import annotations
 import socket
 import urllib.parse
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .outputs import write_bytes
-from ..colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
+from ..colors import PLOTTED_AGENTS, agent_colors
 from ..sim.events import EventKind
 from ..sim.pipeline import Prepared
 from ..sim.results import RunResult
@@ -49,9 +50,85 @@ TRAIL_SECONDS, TRAIL_RATE_HZ, TRAIL_POINTS = 3.0, 10.0, 1200
 # Rows per send_columns call (time series), and points per chunk of 3D frames.
 CHUNK_ROWS = 20_000
 FRAME_CHUNK_ITEMS = 20_000
-ROBOT_RADIUS = 0.15  # m, models/*_robot.xml
-ROBOT_HEIGHT = 0.051  # m, body centre above the floor
 ESTIMATE_ALPHA = 0.55  # estimates are drawn as a lighter shade of the agent colour
+# Labels drawn in the 3D view and legends shown in plots only up to these counts
+# (more overlap into noise; the agent colours are the same everywhere).
+LABELLED_AGENTS = 10
+LEGEND_SERIES = 6
+# The leader in the recording: amber, readable on the viewer's dark and light themes
+# (the MJCF and the figures use colors.LEADER_COLOR, a lighter gold).
+LEADER_RGB = np.array([235, 155, 0], dtype=np.uint8)
+LOG10_FLOOR = 1e-12  # log10 plots: values below this are drawn at -12
+
+
+@dataclass(frozen=True)
+class RobotShape:
+    """A robot's drawn shape, read from its MJCF template: a cylinder (the shell geom)."""
+
+    radius: float  # m
+    half_height: float  # m
+    z: float  # m, body centre above the floor
+    heading: bool  # has a yaw joint (planar robots)
+
+
+def robot_shape(robot: str) -> RobotShape:
+    """Shell cylinder size and body height of a robot template (bundled name or MJCF path).
+
+    Read with ElementTree (no mujoco import): the ``robot_shell`` geom's
+    ``size`` or the ``robot`` default class's geom size, the ``robot`` body's
+    ``pos``; falls back to the bundled puck (r 0.15 m, h 0.1 m) when the file
+    cannot be read.
+    """
+    import xml.etree.ElementTree as ET
+
+    from ..resources import models_dir
+
+    path = models_dir() / f"{robot}_robot.xml" if robot in ("point_mass", "planar") else Path(robot)
+    try:
+        root = ET.parse(path).getroot()
+        body = root.find("worldbody/body[@name='robot']")
+        shell = body.find("geom[@name='robot_shell']")
+        size = shell.get("size") or root.find("default/default[@class='robot']/geom").get("size")
+        radius, half = (float(v) for v in size.split()[:2])
+        z = float(body.get("pos", "0 0 0").split()[2])
+        heading = body.find(".//joint[@name='robot_yaw']") is not None
+        return RobotShape(radius, half, z, heading)
+    except (OSError, ET.ParseError, AttributeError, ValueError, IndexError):
+        return RobotShape(0.15, 0.05, 0.051, False)
+
+
+def _nice(value: float) -> float:
+    """The largest of 1, 2, 5 x 10^k not above ``value`` (> 0)."""
+    exponent = np.floor(np.log10(value))
+    for mantissa in (5.0, 2.0, 1.0):
+        if mantissa * 10**exponent <= value:
+            return float(mantissa * 10**exponent)
+    return float(10**exponent)
+
+
+def _log10(values: np.ndarray) -> np.ndarray:
+    return np.log10(np.maximum(values, LOG10_FLOOR))
+
+
+def wind_scale(result, shape: RobotShape) -> float:
+    """Arrow length per m/s of wind d [m per m/s]: the 95th percentile of |d| is drawn about 3 robot radii long."""
+    magnitude = np.linalg.norm(result.d, axis=-1)
+    typical = float(np.percentile(magnitude, 95)) if magnitude.size else 0.0
+    return _nice(3.0 * shape.radius / typical) if typical > 0 else 1.0
+
+
+def scene_bounds(runs: list, setup) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) in the xy plane of the leader path and the bulk (1-99 %) of the agents' positions."""
+    s = setup.scenario
+    t_path = np.linspace(0.0, s.duration, 600)
+    path = _xyz(setup.reference.position(t_path), s.axes, 0.0)[:, :2]
+    low, high = path.min(axis=0), path.max(axis=0)
+    for result in runs:
+        if len(result.t):
+            points = _xyz(result.x, s.axes, 0.0)[..., :2].reshape(-1, 2)
+            low = np.minimum(low, np.percentile(points, 1, axis=0))
+            high = np.maximum(high, np.percentile(points, 99, axis=0))
+    return low, high
 
 
 def _rgba(rgb: np.ndarray, alpha: float = 1.0) -> list[int]:
@@ -133,9 +210,9 @@ def _graph(log: _Logger, setup, result) -> None:
     colors = agent_colors(n)
     node_ids = ["0"] + [str(i + 1) for i in range(n)]
     labels = ["leader"] + [str(i + 1) for i in range(n)]
-    node_colors = [_rgba(LEADER_COLOR)] + [_rgba(c) for c in colors]
+    node_colors = [_rgba(LEADER_RGB)] + [_rgba(c) for c in colors]
     # Fixed layout: leader in the centre, agents on a circle, so switches are easy to compare.
-    angle = 2 * np.pi * np.arange(n) / max(n, 1)
+    angle = np.pi / 2 - 2 * np.pi * np.arange(n) / max(n, 1)
     radius = 60.0 + 6.0 * n
     positions = np.vstack([[0.0, 0.0], np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])])
     log.rec.log(
@@ -182,40 +259,50 @@ def _events(log: _Logger, result) -> None:
     )
 
 
-def _world(log: _Logger, setup, result) -> None:
+def _world(log: _Logger, setup, result, shape: RobotShape, scale: float) -> None:
     s = setup.scenario
     n, axes = s.n_agents, s.axes
     colors = agent_colors(n)
     frames = _frames(result.t, WORLD_RATE_HZ)
+    labelled = n <= LABELLED_AGENTS
     log.rec.log(log.path("world"), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    points = _xyz(result.x, axes, ROBOT_HEIGHT)  # (T, n, 3)
+    # Robots: their MJCF shell cylinders, true size, at their body height.
+    points = _xyz(result.x, axes, shape.z)  # (T, n, 3)
     log.rec.log(
         log.path("world/agents"),
-        rr.Points3D.from_fields(
-            colors=colors, radii=np.full(n, ROBOT_RADIUS), labels=[str(i + 1) for i in range(n)], show_labels=n <= 20
+        rr.Cylinders3D.from_fields(
+            lengths=np.full(n, 2 * shape.half_height), radii=np.full(n, shape.radius), colors=colors,
+            fill_mode="solid", labels=[str(i + 1) for i in range(n)] if labelled else None, show_labels=labelled,
         ),
         static=True,
     )
     log.per_frame(
         "world/agents",
         frames,
-        lambda rows: rr.Points3D.columns(positions=points[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)),
+        lambda rows: rr.Cylinders3D.columns(centers=points[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)),
         items=n,
     )
 
-    leader = _xyz(result.x_ref, axes, ROBOT_HEIGHT + 0.2)  # (T, 3)
-    log.rec.log(log.path("world/leader"), rr.Points3D.from_fields(colors=[LEADER_COLOR], radii=[0.09], labels=["leader"]), static=True)
+    # The leader: an amber sphere floating above the robots' tops, its path on the floor.
+    top = shape.z + shape.half_height
+    leader = _xyz(result.x_ref, axes, top + 1.5 * shape.radius)  # (T, 3)
+    log.rec.log(
+        log.path("world/leader"),
+        rr.Points3D.from_fields(colors=[LEADER_RGB], radii=[0.8 * shape.radius], labels=["leader x0"] if labelled else None, show_labels=labelled),
+        static=True,
+    )
     log.per_frame("world/leader", frames, lambda rows: rr.Points3D.columns(positions=leader[rows]), items=1)
     if len(result.t):
         t_path = np.linspace(0.0, s.duration, 1200)
-        path = _xyz(setup.reference.position(t_path), axes, 0.005)
-        log.rec.log(log.path("world/leader_path"), rr.LineStrips3D([path], colors=[_rgba(LEADER_COLOR, 0.6)], radii=[0.015]), static=True)
-        low = np.minimum(points[..., :2].min(axis=(0, 1)), path[:, :2].min(axis=0)) - 1.0
-        high = np.maximum(points[..., :2].max(axis=(0, 1)), path[:, :2].max(axis=0)) + 1.0
+        path = _xyz(setup.reference.position(t_path), axes, 0.004)
+        log.rec.log(log.path("world/leader_path"), rr.LineStrips3D([path], colors=[_rgba(LEADER_RGB, 0.8)], radii=[0.2 * shape.radius]), static=True)
+        # A low-contrast floor just under the scene (bounds + one robot diameter).
+        low = np.minimum(np.percentile(points[..., :2].reshape(-1, 2), 1, axis=0), path[:, :2].min(axis=0)) - 2 * shape.radius
+        high = np.maximum(np.percentile(points[..., :2].reshape(-1, 2), 99, axis=0), path[:, :2].max(axis=0)) + 2 * shape.radius
         log.rec.log(
             log.path("world/floor"),
-            rr.Boxes3D(centers=[[*(low + high) / 2, -0.01]], half_sizes=[[*(high - low) / 2, 0.01]], colors=[[60, 64, 72, 255]], fill_mode="solid"),
+            rr.Boxes3D(centers=[[*(low + high) / 2, -0.003]], half_sizes=[[*(high - low) / 2, 0.002]], colors=[[38, 42, 48, 255]], fill_mode="solid"),
             static=True,
         )
 
@@ -224,18 +311,19 @@ def _world(log: _Logger, setup, result) -> None:
         length = int(np.clip(TRAIL_POINTS // n, 4, 31)) - 1  # segments per trail
         samples = TRAIL_SECONDS / (result.t[1] - result.t[0])
         stride = max(1, int(round(samples / length)))
-        log.rec.log(log.path("world/trails"), rr.LineStrips3D.from_fields(colors=[_rgba(c, 0.8) for c in colors], radii=np.full(n, 0.02)), static=True)
+        trail_points = _xyz(result.x, axes, 0.006)
+        log.rec.log(log.path("world/trails"), rr.LineStrips3D.from_fields(colors=[_rgba(c, 0.8) for c in colors], radii=np.full(n, 0.15 * shape.radius)), static=True)
 
         def trails(rows):
             # Fixed-length strips (early frames repeat the first point), gathered in one go.
             past = np.maximum(rows[:, None] - stride * np.arange(length, -1, -1)[None, :], 0)  # (F, L)
-            strips = points[past].transpose(0, 2, 1, 3).reshape(len(rows) * n, length + 1, 3)
+            strips = trail_points[past].transpose(0, 2, 1, 3).reshape(len(rows) * n, length + 1, 3)
             return rr.LineStrips3D.columns(strips=strips).partition(lengths=[n] * len(rows))
 
         log.per_frame("world/trails", trail_frames, trails, items=n * (length + 1))
 
     def arrows(name: str, vectors: np.ndarray, *, lift: float, color: list[int], radius: float) -> None:
-        """One arrow per robot from just above its centre; vectors (T, n, 3)."""
+        """One arrow per robot from the centre of its top face; vectors (T, n, 3)."""
         origins = points + [0.0, 0.0, lift]
         log.rec.log(log.path(name), rr.Arrows3D.from_fields(colors=[color] * n, radii=np.full(n, radius)), static=True)
         log.per_frame(
@@ -245,11 +333,13 @@ def _world(log: _Logger, setup, result) -> None:
             items=2 * n,
         )
 
-    # Wind: the force kv d (N) drawn as an arrow of 1 m per 1 m/s of d.
-    arrows("world/wind", _xyz(result.d, axes, 0.0), lift=0.07, color=[120, 200, 255, 230], radius=0.012)
+    # Wind d (m/s; the force is kv d) drawn `scale` m long per m/s (summary, and AnyValues on the entity).
+    lift = shape.half_height + 0.01
+    arrows("world/wind", _xyz(result.d, axes, 0.0) * scale, lift=lift, color=[90, 200, 255, 255], radius=0.12 * shape.radius)
+    log.rec.log(log.path("world/wind"), rr.AnyValues(arrow_scale_m_per_m_s=scale, what="wind disturbance d, the force is kv d"), static=True)
     if result.heading is not None:
-        heading = np.stack([np.cos(result.heading), np.sin(result.heading), np.zeros_like(result.heading)], axis=-1) * 0.3
-        arrows("world/heading", heading, lift=0.06, color=[255, 255, 255, 255], radius=0.02)
+        heading = np.stack([np.cos(result.heading), np.sin(result.heading), np.zeros_like(result.heading)], axis=-1) * (1.3 * shape.radius)
+        arrows("world/heading", heading, lift=lift, color=[255, 255, 255, 255], radius=0.15 * shape.radius)
 
 
 def _plots(log: _Logger, setup, result) -> None:
@@ -262,12 +352,14 @@ def _plots(log: _Logger, setup, result) -> None:
     names = [f"agent {i + 1}" for i in shown]
     thin = [1.5] * len(shown)
     error = result.x - result.x_ref[:, None, :]
+    estimation = result.d - result.d_hat
     v0 = setup.reference.velocity_at(result.t)
-    gold, white, grey = _rgba(LEADER_COLOR), [230, 230, 230, 255], [150, 150, 150, 255]
+    # References first (drawn under the agents), as a wide translucent band: agents on it stay visible.
+    band, white, grey = _rgba(LEADER_RGB, 0.45), [230, 230, 230, 255], [150, 150, 150, 255]
     for a, axis in enumerate(s.axes):
         log.series(
-            f"plots/position/{axis}", np.column_stack([result.x[:, shown, a], result.x_ref[:, a]]),
-            colors=agent_rgba + [gold], labels=[f"{k} ({axis})" for k in names] + [f"x0 ({axis})"], widths=thin + [3.0],
+            f"plots/position/{axis}", np.column_stack([result.x_ref[:, a], result.x[:, shown, a]]),
+            colors=[band] + agent_rgba, labels=[f"x0 ({axis})"] + [f"{k} ({axis})" for k in names], widths=[6.0] + thin,
         )
         log.series(
             f"plots/error/{axis}",
@@ -279,17 +371,51 @@ def _plots(log: _Logger, setup, result) -> None:
         pairs = np.stack([result.d[:, shown, a], result.d_hat[:, shown, a]], axis=2).reshape(len(result.t), -1)
         log.series(
             f"plots/disturbance/{axis}", pairs,
-            colors=[c for i in shown for c in (_rgba(colors[i]), _rgba(_lighter(colors[i])))],
+            colors=[c for i in shown for c in (_rgba(colors[i], 0.6), _rgba(_lighter(colors[i])))],
             labels=[label for k in names for label in (f"{k} d ({axis})", f"{k} d_hat ({axis})")],
-            widths=[w for _ in shown for w in (2.0, 1.0)],
+            widths=[w for _ in shown for w in (4.0, 1.2)],
+        )
+        rms = np.sqrt(np.mean(estimation[:, :, a] ** 2, axis=1))
+        log.series(
+            f"plots/estimation_error/{axis}", np.column_stack([estimation[:, shown, a], rms]),
+            colors=agent_rgba + [white], labels=[f"{k} d - d_hat ({axis})" for k in names] + [f"team rms ({axis})"], widths=thin + [2.5],
         )
         log.series(
-            f"plots/leader_velocity/{axis}", np.column_stack([result.v[:, shown, a], v0[:, a]]),
-            colors=agent_rgba + [gold], labels=[f"{k} v ({axis})" for k in names] + [f"v0 ({axis})"], widths=thin + [3.0],
+            f"plots/leader_velocity/{axis}", np.column_stack([v0[:, a], result.v[:, shown, a]]),
+            colors=[band] + agent_rgba, labels=[f"v0 ({axis})"] + [f"{k} v ({axis})" for k in names], widths=[6.0] + thin,
         )
+    # The decay on a log scale (rerun 0.41 plots have no log axis): log10 of the team rms per axis.
+    axis_colors = [[120, 200, 255, 255], [255, 150, 90, 255], [160, 230, 120, 255]]
+    log.series(
+        "plots/estimation_error_log10", _log10(np.sqrt(np.mean(estimation**2, axis=1))),
+        colors=axis_colors[: s.n_axes], labels=[f"log10 team rms d - d_hat ({axis}) [m/s]" for axis in s.axes], widths=[2.0] * s.n_axes,
+    )
+    # Every agent, not only the plotted ones: percentiles of |x_i - x0| over the team.
+    norms = np.linalg.norm(error, axis=2)  # (T, n)
+    stats = np.column_stack([np.percentile(norms, 50, axis=1), np.percentile(norms, 95, axis=1), norms.max(axis=1)])
+    stat_names = ["p50", "p95", "max"]
+    stat_colors = [[120, 200, 255, 255], [255, 190, 90, 255], [255, 100, 100, 255]]
+    log.series("plots/error_norms", stats, colors=stat_colors, labels=[f"{k} over {n} agents of |x_i - x0| [m]" for k in stat_names], widths=[2.0, 2.0, 1.5])
+    log.series("plots/error_norms_log10", _log10(stats), colors=stat_colors, labels=[f"log10 {k} |x_i - x0|" for k in stat_names], widths=[2.0, 2.0, 1.5])
 
 
-def _summary_markdown(setup, result, report: dict, title: str) -> str:
+def _compare_plots(rec: rr.RecordingStream, setup, runs: list[tuple[str, str, RunResult]]) -> None:
+    """``compare/error/<axis>`` (team rms |x - x0| of each run) and ``compare/error_log10``: one plot, both runs."""
+    s = setup.scenario
+    runs = [(root, name, r) for root, name, r in runs if len(r.t)]
+    if len(runs) < 2 or any(len(r.t) != len(runs[0][2].t) for _, _, r in runs):
+        return
+    log = _Logger(rec, "", runs[0][2].t)
+    colors = [[90, 200, 255, 255], [255, 110, 90, 255]]
+    labels = [name for _, name, _ in runs]
+    for a, axis in enumerate(s.axes):
+        rms = np.column_stack([np.sqrt(np.mean((r.x[:, :, a] - r.x_ref[:, None, a]) ** 2, axis=1)) for _, _, r in runs])
+        log.series(f"compare/error/{axis}", rms, colors=colors, labels=[f"team rms x - x0 ({axis}): {k}" for k in labels], widths=[2.0, 2.0])
+    rms = np.column_stack([np.sqrt(np.mean(np.sum((r.x - r.x_ref[:, None, :]) ** 2, axis=2), axis=1)) for _, _, r in runs])
+    log.series("compare/error_log10", _log10(rms), colors=colors, labels=[f"log10 team rms |x - x0|: {k}" for k in labels], widths=[2.0, 2.0])
+
+
+def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[str] = ()) -> str:
     s = setup.scenario
     metrics = result.metrics
     tr, dist = metrics.tracking, metrics.disturbance
@@ -299,22 +425,22 @@ def _summary_markdown(setup, result, report: dict, title: str) -> str:
 
     bound = report["theorem4_bound_exact"]
     lines = [
-        f"# {title}",
+        f"### {title}",
         "",
         s.description,
         "",
         f"**Status:** {metrics.status} · plant **{metrics.plant}** · DOBC **{'on' if metrics.dobc else 'off'}** · seed {s.seed} · {s.n_agents} agents · axes {', '.join(s.axes)}",
         "",
-        "## Result",
-        "",
-        "| quantity | value |",
+        "| result | value |",
         "| --- | --- |",
         f"| rms x - x0 after {metrics.transient_s:g} s | {fmt(tr.rms_after_transient)} m |",
         f"| max x - x0 at the end | {fmt(tr.max_abs_final)} m |",
         f"| settling time ({tr.settling_tolerance:g} m) | {fmt(tr.settling_time, '.2f')} s |",
         f"| rms d - d_hat after {metrics.transient_s:g} s | {fmt(dist.rms_estimation_error_after_transient)} m/s |",
         "",
-        "## Gains and conditions",
+        *notes,
+        "",
+        "**Gains and conditions**",
         "",
         f"- gamma = {s.gamma:g}; Theorem 4 bound (10), exact: **{fmt(None if bound == float('inf') else bound)}**; "
         f"the paper's quoted form min Re/Im^2: {fmt(None if report['theorem4_bound_paper_form'] == float('inf') else report['theorem4_bound_paper_form'])}",
@@ -329,69 +455,162 @@ def _summary_markdown(setup, result, report: dict, title: str) -> str:
             f"{'yes' if obs['lemma7_negative_definite'] else 'no'} (NOTES.md item 3)"
         )
     lines += ["", "| mode | exact bound | paper form | Theta abscissa |", "| --- | --- | --- | --- |"]
-    for mode in report["modes"][:20]:
+    shown_modes = 6
+    for mode in report["modes"][:shown_modes]:
         lines.append(
             f"| {mode['name']} | {fmt(None if mode['theorem4_bound_exact'] == float('inf') else mode['theorem4_bound_exact'])} | "
             f"{fmt(None if mode['theorem4_bound_paper_form'] == float('inf') else mode['theorem4_bound_paper_form'])} | {mode['theta_spectral_abscissa']:.4f} |"
         )
+    if len(report["modes"]) > shown_modes:
+        lines.append(f"| ... {len(report['modes']) - shown_modes} more (consensus-mj analyze) | | | |")
     lines += ["", f"**Verdict:** {report['verdict']}", ""]
     return "\n".join(lines)
 
 
-def log_run(rec: rr.RecordingStream, root: str, setup, result: RunResult, *, report: dict, title: str) -> None:
-    """Log one run under ``root`` (``""`` or ``"name/"``)."""
+def log_run(rec: rr.RecordingStream, root: str, setup, result: RunResult, *, report: dict, title: str, video: Path | None = None) -> None:
+    """Log one run under ``root`` (``""`` or ``"name/"``); ``video``: an MP4 of the run to show as ``<root>video``."""
     log = _Logger(rec, root, result.t)
-    rec.log(log.path("summary"), rr.TextDocument(_summary_markdown(setup, result, report, title), media_type=rr.MediaType.MARKDOWN), static=True)
+    shape = robot_shape(setup.scenario.plant.robot)
+    scale = wind_scale(result, shape) if len(result.t) else 1.0
+    n = setup.scenario.n_agents
+    notes = [
+        f"3D: robots drawn as their MJCF cylinders (r {shape.radius:g} m, h {2 * shape.half_height:g} m); "
+        f"wind arrows **{scale:g} m per m/s** of d; leader x0 = amber sphere on its path"
+        + ("" if n <= LABELLED_AGENTS else f"; no labels for {n} agents"),
+        f"plots: agents 1-{min(n, PLOTTED_AGENTS)} of {n} shown" + ("" if n <= PLOTTED_AGENTS else "; team rms / percentiles over all agents")
+        + "; *_log10 plots show the decay",
+    ]
+    rec.log(log.path("summary"), rr.TextDocument(_summary_markdown(setup, result, report, title, notes=notes), media_type=rr.MediaType.MARKDOWN), static=True)
     _events(log, result)
     _graph(log, setup, result)
     if len(result.t):
-        _world(log, setup, result)
+        _world(log, setup, result, shape, scale)
         _plots(log, setup, result)
+    if video is not None:
+        log_video(rec, log.path("video"), Path(video))
 
 
-def _run_views(root: str, axes: tuple[str, ...], name: str) -> tuple:
-    """3D view, graph, and the time-series tabs of one run."""
+def log_video(rec: rr.RecordingStream, entity: str, path: Path) -> None:
+    """An MP4 (frame i at sim time i / fps, as :mod:`consensus_mj.io.render` writes it) as an AssetVideo with frame references."""
+    asset = rr.AssetVideo(path=path)
+    rec.log(entity, asset, static=True)
+    timestamps = asset.read_frame_timestamps_nanos()
+    rec.send_columns(
+        entity,
+        indexes=[rr.TimeColumn("sim_time", duration=np.asarray(timestamps, dtype=np.int64) * 1e-9)],
+        columns=rr.VideoFrameReference.columns_nanos(timestamps),
+    )
+
+
+def _legend(series: int) -> rrb.PlotLegend:
+    """A small legend in a corner, hidden when it would cover the data (the colours are the agents' everywhere)."""
+    return rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=series <= LEGEND_SERIES)
+
+
+def _eye(bounds: tuple[np.ndarray, np.ndarray] | None) -> rrb.EyeControls3D | None:
+    """A camera south of the scene, 45 degrees up, at a distance that frames ``bounds`` (xy low, high)."""
+    if bounds is None:
+        return None
+    low, high = (np.asarray(b, dtype=float) for b in bounds)
+    center = (low + high) / 2.0
+    extent = max(float(np.max(high - low)), 1.0)
+    target = [float(center[0]), float(center[1]), 0.0]
+    position = [float(center[0]), float(center[1] - 0.85 * extent), float(0.85 * extent)]
+    return rrb.EyeControls3D(position=position, look_target=target, eye_up=[0.0, 0.0, 1.0])
+
+
+def _run_views(root: str, axes: tuple[str, ...], name: str, *, n_agents: int, bounds=None, video: bool = False) -> tuple:
+    """3D view (and the MuJoCo video), graph, and the time-series tabs of one run."""
     prefix = f"{name}: " if name else ""
-    world = rrb.Spatial3DView(origin=f"{root}world", name=f"{prefix}Team and leader (3D)")
+    shown = min(n_agents, PLOTTED_AGENTS)
+    world = rrb.Spatial3DView(
+        origin=f"{root}world", name=f"{prefix}Team and leader (3D)", eye_controls=_eye(bounds),
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+    if video:
+        world = rrb.Horizontal(world, rrb.Spatial2DView(origin=f"{root}video", name=f"{prefix}MuJoCo camera (video.mp4)"), name=f"{prefix}3D and MuJoCo")
     graph = rrb.GraphView(origin=f"{root}comm", name=f"{prefix}Communication graph")
     tabs = []
-    for title, entity in [
-        ("Position vs reference (Fig. 2/3/5)", "position"),
-        ("Tracking error x - x0", "error"),
-        ("Disturbance d vs estimate (Fig. 4)", "disturbance"),
-        ("Leader velocity estimate v vs v0", "leader_velocity"),
+    for title, entity, series in [
+        ("Position vs reference (Fig. 2/3/5)", "position", shown + 1),
+        ("Tracking error x - x0", "error", shown + 2),
+        ("Estimation error d - d_hat", "estimation_error", shown + 1),
+        ("Disturbance d (wide) vs estimate d_hat (thin) (Fig. 4)", "disturbance", 2 * shown),
+        ("Leader velocity estimate v vs v0", "leader_velocity", shown + 1),
     ]:
-        tabs.append(
-            rrb.Vertical(
-                *[rrb.TimeSeriesView(origin=f"{root}plots/{entity}/{axis}", name=f"{prefix}{title}: {axis}") for axis in axes],
-                name=f"{prefix}{title}",
-            )
+        views = [
+            rrb.TimeSeriesView(origin=f"{root}plots/{entity}/{axis}", name=f"{prefix}{title}: {axis}", plot_legend=_legend(series))
+            for axis in axes
+        ]
+        if entity == "estimation_error":
+            views.append(rrb.TimeSeriesView(origin=f"{root}plots/estimation_error_log10", name=f"{prefix}log10 team rms d - d_hat [m/s]",
+                                            plot_legend=_legend(len(axes))))
+        tabs.append(rrb.Vertical(*views, name=f"{prefix}{title}"))
+    tabs.append(
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"{root}plots/error_norms", name=f"{prefix}|x_i - x0| over all {n_agents} agents: p50, p95, max [m]", plot_legend=_legend(3)),
+            rrb.TimeSeriesView(origin=f"{root}plots/error_norms_log10", name=f"{prefix}log10 |x_i - x0| over all agents", plot_legend=_legend(3)),
+            name=f"{prefix}Error norms, whole team",
         )
+    )
     return world, graph, tabs
 
 
-def build_blueprint(runs: list[tuple[str, str]], axes: tuple[str, ...]) -> rrb.Blueprint:
-    """Layout: per run, 3D view over graph and text, time series in tabs on the right.
+def _panels() -> list:
+    """Side panels collapsed: the views get the window (the time panel keeps its play bar)."""
+    return [rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"), rrb.TimePanel(state="collapsed")]
+
+
+def build_blueprint(
+    runs: list[tuple[str, str]],
+    axes: tuple[str, ...],
+    *,
+    n_agents: int = 1,
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    videos: set[str] | frozenset = frozenset(),
+) -> rrb.Blueprint:
+    """Layout: 3D view (beside the MuJoCo video), summary / graph / events below; plots in tabs on the right.
 
     Parameters
     ----------
     runs : list of (root, display name)
-        One entry for a single run (root ``""``), two side by side for a comparison.
+        One entry for a single run (root ``""``), two for a comparison (3D views side by side,
+        the ``compare/`` plots first among the tabs).
+    n_agents : int
+        Team size (which legends fit).
+    bounds : (low, high), optional
+        xy region the 3D camera frames (:func:`scene_bounds`).
+    videos : set of str
+        Roots that have a ``<root>video``.
     """
-    columns = []
-    for root, name in runs:
-        world, graph, tabs = _run_views(root, axes, name if len(runs) > 1 else "")
+    if len(runs) == 1:
+        root, _ = runs[0]
+        world, graph, tabs = _run_views(root, axes, "", n_agents=n_agents, bounds=bounds, video=root in videos)
         left = rrb.Vertical(
             world,
             rrb.Tabs(
+                rrb.TextDocumentView(origin=f"{root}summary", name="Summary"),
                 graph,
-                rrb.TextDocumentView(origin=f"{root}summary", name=f"{name + ': ' if len(runs) > 1 else ''}Summary"),
-                rrb.TextLogView(origin=f"{root}events", name=f"{name + ': ' if len(runs) > 1 else ''}Events"),
+                rrb.TextLogView(origin=f"{root}events", name="Events"),
             ),
-            row_shares=[3, 2],
+            row_shares=[1, 1],
         )
-        columns.append(rrb.Horizontal(left, rrb.Tabs(*tabs), column_shares=[1, 1]) if len(runs) == 1 else rrb.Vertical(left, rrb.Tabs(*tabs), row_shares=[1, 1]))
-    return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=False)
+        return rrb.Blueprint(rrb.Horizontal(left, rrb.Tabs(*tabs), column_shares=[1, 1]), *_panels())
+    worlds, below, plot_tabs = [], [], []
+    compare = [
+        rrb.TimeSeriesView(origin=f"compare/error/{axis}", name=f"DOBC vs open: team rms x - x0 ({axis}) [m]", plot_legend=_legend(2))
+        for axis in axes
+    ]
+    compare.append(rrb.TimeSeriesView(origin="compare/error_log10", name="DOBC vs open: log10 team rms |x - x0|", plot_legend=_legend(2)))
+    plot_tabs.append(rrb.Vertical(*compare, name="DOBC vs open: tracking error"))
+    for root, name in runs:
+        world, graph, tabs = _run_views(root, axes, name, n_agents=n_agents, bounds=bounds, video=root in videos)
+        worlds.append(world)
+        below += [rrb.TextDocumentView(origin=f"{root}summary", name=f"{name}: Summary"), graph,
+                  rrb.TextLogView(origin=f"{root}events", name=f"{name}: Events")]
+        plot_tabs += tabs
+    left = rrb.Vertical(rrb.Horizontal(*worlds) if not videos else rrb.Vertical(*worlds), rrb.Tabs(*below), row_shares=[1, 1])
+    return rrb.Blueprint(rrb.Horizontal(left, rrb.Tabs(*plot_tabs), column_shares=[1, 1]), *_panels())
 
 
 def viewer_reachable(url: str, *, timeout: float = 1.0) -> bool:
@@ -404,10 +623,15 @@ def viewer_reachable(url: str, *, timeout: float = 1.0) -> bool:
         return False
 
 
-def _stream(rec: rr.RecordingStream, prepared: Prepared, runs: list[tuple[str, str, RunResult]], *, disconnect: bool = True) -> None:
+def _stream(rec: rr.RecordingStream, prepared: Prepared, runs: list[tuple[str, str, RunResult]], *, disconnect: bool = True,
+            videos: dict[str, Path] | None = None) -> None:
     rec.send_recording_name(" vs ".join(name for _, name, _ in runs))
+    videos = videos or {}
     for root, name, result in runs:
-        log_run(rec, root, prepared.setup, result, report=prepared.proof.report, title=f"{prepared.scenario.name}: {name}")
+        log_run(rec, root, prepared.setup, result, report=prepared.proof.report, title=f"{prepared.scenario.name}: {name}",
+                video=videos.get(root))
+    if len(runs) > 1:
+        _compare_plots(rec, prepared.setup, runs)
     rec.flush()
     if disconnect:
         rec.disconnect()
@@ -421,6 +645,7 @@ def write_recording(
     application_id: str = "consensus_mj",
     recording_id: str | None = None,
     connect: str | None = None,
+    videos: dict[str, Path] | None = None,
 ) -> list[str]:
     """Write runs to an ``.rrd`` file (atomically) and/or stream them to a viewer.
 
@@ -439,6 +664,8 @@ def write_recording(
         ``("", name, result)`` for one run; ``("dobc/", ...), ("open/", ...)`` for a comparison.
     connect : str or None
         gRPC URL of a running viewer (``rerun+http://127.0.0.1:9876/proxy``).
+    videos : dict of root -> Path, optional
+        MP4 files of the runs (``consensus-mj run --render``), logged as ``<root>video``.
 
     Returns
     -------
@@ -446,7 +673,11 @@ def write_recording(
         Warnings (an unreachable viewer).
     """
     recording_id = recording_id or str(uuid.uuid4())
-    blueprint = build_blueprint([(root, name) for root, name, _ in runs], prepared.scenario.axes)
+    videos = {root: Path(p) for root, p in (videos or {}).items() if p is not None}
+    blueprint = build_blueprint(
+        [(root, name) for root, name, _ in runs], prepared.scenario.axes, n_agents=prepared.scenario.n_agents,
+        bounds=scene_bounds([r for _, _, r in runs], prepared.setup), videos=set(videos),
+    )
     warnings = []
     if path is not None:
         # Into memory, then one atomic write of ours: a full disk or an I/O
@@ -455,7 +686,7 @@ def write_recording(
         rec = rr.RecordingStream(application_id, recording_id=recording_id)
         memory = rec.memory_recording()
         rec.send_blueprint(blueprint, make_active=True, make_default=True)
-        _stream(rec, prepared, runs, disconnect=False)
+        _stream(rec, prepared, runs, disconnect=False, videos=videos)
         data = memory.drain_as_bytes()
         rec.disconnect()
         write_bytes(Path(path), data)
@@ -463,7 +694,7 @@ def write_recording(
         if viewer_reachable(connect):
             rec = rr.RecordingStream(application_id, recording_id=recording_id)
             rec.set_sinks(rr.GrpcSink(connect), default_blueprint=blueprint)
-            _stream(rec, prepared, runs)
+            _stream(rec, prepared, runs, videos=videos)
         else:
             warnings.append(f"no rerun viewer at {connect} (start one with `rerun`); nothing streamed")
     return warnings
