@@ -61,6 +61,7 @@ def _parser() -> argparse.ArgumentParser:
 
     cmp_ = sub.add_parser("compare", parents=[common], help="run a scenario with DOBC on and off into one recording")
     _simulation_flags(cmp_, default_out="runs/<scenario name>-compare/")
+    _render_flags(run), _render_flags(cmp_), _render_parser(sub, common)
 
     chk = sub.add_parser("check", parents=[common], help="run scenarios against their [regression] bounds")
     chk.add_argument("scenarios", nargs="*", help="paths or bundled names (default: every bundled scenario)")
@@ -207,6 +208,8 @@ def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
             return plot_run_dir(args.run_dir, args.out, quiet=args.quiet)
         if args.command == "check":
             return _check(args, signals)
+        if args.command == "render":
+            return _render(args)
         return _simulate(args, signals, argv)
     except ScenarioError as error:
         _error(str(error))
@@ -344,6 +347,7 @@ def _simulate(args, signals: _Signals, argv: list[str]) -> int:
 
             raise ScenarioError(f"{s.source}: observer.enabled: compare needs the observer on (it runs with and without it)")
         log.info("prepared %s: %s", s.name, prepared.proof.verdict)
+        _check_render(args, prepared)
         plant = make_plant(prepared.setup, prepared.plant)  # builds (and for MuJoCo compiles) the team
     overrides = dict(prepared.overrides)
     if not comparing and args.no_dobc:
@@ -425,6 +429,7 @@ def _write_outputs(args, prepared, rundir, plant, results: dict, signals: _Signa
     if model_xml is not None:
         # The compiled team as built, so a run can be inspected and reproduced.
         jobs.append(("model.xml", lambda path: write_text(path, model_xml)))
+    jobs += _render_jobs(args, prepared, results)
     if not args.no_record or args.connect is not None:
         jobs.append(("recording.rrd", lambda path: _record(args, prepared, path, results)))
     seen = signals.count
@@ -445,7 +450,8 @@ def _record(args, prepared, path: Path, results: dict) -> bool:
     names = {"": "DOBC" if results[next(iter(results))].dobc else "law (7), no observer",
              "dobc": "DOBC (26) + observer (21)", "open": "law (7), no observer"}
     runs = [(f"{label}/" if label else "", names[label], result) for label, result in results.items()]
-    for warning in write_recording(None if args.no_record else path, prepared, runs, connect=args.connect):
+    videos = _rendered(args, path.parent, results)
+    for warning in write_recording(None if args.no_record else path, prepared, runs, connect=args.connect, videos=videos):
         log.warning("%s", warning)
     return not args.no_record
 
@@ -517,6 +523,111 @@ def _print_summary(args, result) -> None:
     for event in result.events:
         if event.kind.value in ("diverged", "interrupted", "error"):
             print(f"  {event.text} at t = {event.t:.2f} s")
+
+
+# ------------------------------------------------------------------- render --
+
+
+def _render_flags(parser: argparse.ArgumentParser, *, flag: bool = True) -> None:
+    """--render (run, compare) and its size and frame rate."""
+    if flag:
+        parser.add_argument("--render", action="store_true", help="also render the MuJoCo camera offscreen to video.mp4 (needs EGL or OSMesa and PyAV)")
+    parser.add_argument("--render-size", default="960x540", metavar="WxH", help="video size in pixels (default 960x540)")
+    parser.add_argument("--render-fps", type=float, default=25.0, metavar="FPS", help="video frame rate (default 25)")
+
+
+def _render_parser(sub, common) -> None:
+    ren = sub.add_parser("render", parents=[common], help="render an existing run's MuJoCo camera to video.mp4 (and add it to recording.rrd)")
+    ren.add_argument("run_dir", type=Path, help="a run or compare directory of the mujoco plant (model.xml, trajectory*.npz)")
+    _render_flags(ren, flag=False)
+
+
+def _render_options(args) -> tuple[tuple[int, int], float]:
+    import math
+
+    from .io.video import parse_size
+    from .spec.scenario import ScenarioError
+
+    try:
+        size = parse_size(args.render_size)
+    except ValueError as error:
+        raise ScenarioError(f"--render-size: {error}") from None
+    if not (math.isfinite(args.render_fps) and 0 < args.render_fps <= 240):
+        raise ScenarioError(f"--render-fps: expected a frame rate in (0, 240], got {args.render_fps:g}")
+    return size, args.render_fps
+
+
+def _check_render(args, prepared) -> None:
+    """Before simulating: --render needs the mujoco plant, valid options, GL and PyAV (exit 2 otherwise)."""
+    if not getattr(args, "render", False):
+        return
+    from .io.video import RenderFailed, probe
+    from .spec.scenario import ScenarioError
+
+    _render_options(args)
+    if prepared.plant != "mujoco":
+        raise ScenarioError("--render: needs the mujoco plant (the video replays the run through its MuJoCo model)")
+    try:
+        probe()
+    except RenderFailed as error:
+        raise ScenarioError(f"--render: {error}") from None
+
+
+def _render_jobs(args, prepared, results: dict) -> list:
+    """The video job of _write_outputs (after trajectory*.npz and model.xml, before recording.rrd)."""
+    if not getattr(args, "render", False):
+        return []
+    from .io.outputs import OutputError
+    from .io.video import RenderFailed, render_videos, video_name
+
+    size, fps = _render_options(args)
+
+    def job(path: Path) -> None:
+        try:
+            for line in render_videos(path.parent, size=size, fps=fps, labels=list(results), axes=list(prepared.scenario.axes)):
+                log.info("%s", line)
+        except RenderFailed as error:
+            raise OutputError(f"{path.parent}: rendering failed: {error}") from None
+
+    return [(", ".join(video_name(label) for label in results), job)]
+
+
+def _rendered(args, run_dir: Path, results: dict) -> dict:
+    """{recording root: video file} of the videos rendered for this run."""
+    if not getattr(args, "render", False):
+        return {}
+    from .io.video import video_name
+
+    found = {label: run_dir / video_name(label) for label in results}
+    return {(f"{label}/" if label else ""): path for label, path in found.items() if path.is_file()}
+
+
+def _render(args) -> int:
+    """consensus-mj render RUN_DIR: video(s) of an existing run; recording.rrd gets them too."""
+    import time
+
+    from .io.video import RenderFailed, render_videos
+
+    size, fps = _render_options(args)
+    start = time.perf_counter()
+    try:
+        lines = render_videos(args.run_dir, size=size, fps=fps)
+    except RenderFailed as error:
+        _error(str(error))
+        return EXIT_BAD_INPUT
+    for line in lines:
+        _say(args, line)
+    recording = args.run_dir / "recording.rrd"
+    if recording.is_file():
+        from .io.recording import add_videos  # rerun
+
+        videos = {}
+        for path in sorted(args.run_dir.glob("video*.mp4")):
+            label = path.stem[len("video_"):] if path.stem.startswith("video_") else ""
+            videos[f"{label}/" if label else ""] = path
+        add_videos(recording, videos)
+        _say(args, f"  added {', '.join(p.name for p in videos.values())} to {recording} ({time.perf_counter() - start:.1f} s)")
+    return 0
 
 
 # -------------------------------------------------------------------- check --

@@ -284,15 +284,18 @@ def _world(log: _Logger, setup, result, shape: RobotShape, scale: float) -> None
         items=n,
     )
 
-    # The leader: an amber sphere floating above the robots' tops, its path on the floor.
+    # The leader: a small amber sphere on a pin above x0 (robots tracking it stay visible), its path on the floor.
     top = shape.z + shape.half_height
-    leader = _xyz(result.x_ref, axes, top + 1.5 * shape.radius)  # (T, 3)
+    leader = _xyz(result.x_ref, axes, top + 4 * shape.radius)  # (T, 3)
     log.rec.log(
         log.path("world/leader"),
-        rr.Points3D.from_fields(colors=[LEADER_RGB], radii=[0.8 * shape.radius], labels=["leader x0"] if labelled else None, show_labels=labelled),
+        rr.Points3D.from_fields(colors=[LEADER_RGB], radii=[0.45 * shape.radius], labels=["leader x0"] if labelled else None, show_labels=labelled),
         static=True,
     )
     log.per_frame("world/leader", frames, lambda rows: rr.Points3D.columns(positions=leader[rows]), items=1)
+    pins = np.stack([leader * [1, 1, 0], leader], axis=1)  # (T, 2, 3)
+    log.rec.log(log.path("world/leader_pin"), rr.LineStrips3D.from_fields(colors=[_rgba(LEADER_RGB)], radii=[0.06 * shape.radius]), static=True)
+    log.per_frame("world/leader_pin", frames, lambda rows: rr.LineStrips3D.columns(strips=pins[rows]), items=2)
     if len(result.t):
         t_path = np.linspace(0.0, s.duration, 1200)
         path = _xyz(setup.reference.position(t_path), axes, 0.004)
@@ -438,7 +441,9 @@ def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[st
         f"| settling time ({tr.settling_tolerance:g} m) | {fmt(tr.settling_time, '.2f')} s |",
         f"| rms d - d_hat after {metrics.transient_s:g} s | {fmt(dist.rms_estimation_error_after_transient)} m/s |",
         "",
-        *notes,
+        f"**Verdict:** {report['verdict']}",
+        "",
+        *[f"- {note}" for note in notes],
         "",
         "**Gains and conditions**",
         "",
@@ -463,7 +468,7 @@ def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[st
         )
     if len(report["modes"]) > shown_modes:
         lines.append(f"| ... {len(report['modes']) - shown_modes} more (consensus-mj analyze) | | | |")
-    lines += ["", f"**Verdict:** {report['verdict']}", ""]
+    lines.append("")
     return "\n".join(lines)
 
 
@@ -515,7 +520,7 @@ def _eye(bounds: tuple[np.ndarray, np.ndarray] | None) -> rrb.EyeControls3D | No
     center = (low + high) / 2.0
     extent = max(float(np.max(high - low)), 1.0)
     target = [float(center[0]), float(center[1]), 0.0]
-    position = [float(center[0]), float(center[1] - 0.85 * extent), float(0.85 * extent)]
+    position = [float(center[0]), float(center[1] - 0.6 * extent), float(0.6 * extent)]
     return rrb.EyeControls3D(position=position, look_target=target, eye_up=[0.0, 0.0, 1.0])
 
 
@@ -698,3 +703,63 @@ def write_recording(
         else:
             warnings.append(f"no rerun viewer at {connect} (start one with `rerun`); nothing streamed")
     return warnings
+
+
+def add_videos(recording: Path, videos: dict[str, Path]) -> None:
+    """Add MP4s (``consensus-mj render``) to an existing recording, with a blueprint that shows them.
+
+    The recording's data are kept as they are (same application and
+    recording id); its blueprint is replaced by the default layout with the
+    video views, rebuilt from the run directory's metrics.json and
+    trajectories (axes, team size, scene bounds). Written atomically.
+    """
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    from rerun.chunk import RrdReader
+
+    from .outputs import OutputError
+
+    recording = Path(recording)
+    run_dir = recording.parent
+    reader = RrdReader(recording)
+    entries = reader.recordings()
+    if not entries:
+        raise OutputError(f"{recording}: holds no recording")
+    entry = entries[0]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    runs = metrics.get("runs", {"": metrics})
+    names = {"": "DOBC" if metrics.get("dobc") else "law (7), no observer", "dobc": "DOBC (26) + observer (21)", "open": "law (7), no observer"}
+    first = next(iter(runs.values()))
+    axes = tuple(first["axes"])
+    low, high = None, None
+    for label in runs:
+        with np.load(run_dir / (f"trajectory_{label}.npz" if label else "trajectory.npz")) as data:
+            x, x_ref = data["x"], data["x_ref"]
+        points = _xyz(np.concatenate([x.reshape(-1, x.shape[-1]), x_ref]), axes, 0.0)[:, :2]
+        lo, hi = np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
+        lo, hi = np.minimum(lo, _xyz(x_ref, axes, 0)[:, :2].min(axis=0)), np.maximum(hi, _xyz(x_ref, axes, 0)[:, :2].max(axis=0))
+        low = lo if low is None else np.minimum(low, lo)
+        high = hi if high is None else np.maximum(high, hi)
+    blueprint = build_blueprint(
+        [(f"{label}/" if label else "", names.get(label, label)) for label in runs], axes, n_agents=int(first["agents"]),
+        bounds=(low, high), videos=set(videos),
+    )
+    with tempfile.TemporaryDirectory(dir=run_dir, prefix=".add-videos-") as tmp:
+        old, new, merged = Path(tmp) / "old.rrd", Path(tmp) / "new.rrd", Path(tmp) / "merged.rrd"
+        reader.store().write_rrd(old, application_id=entry.application_id, recording_id=entry.recording_id)  # data, not the old blueprint
+        rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id)
+        memory = rec.memory_recording()
+        rec.send_blueprint(blueprint, make_active=True, make_default=True)
+        for root, path in videos.items():
+            log_video(rec, f"{root}video", Path(path))
+        rec.flush()
+        new.write_bytes(memory.drain_as_bytes())
+        rec.disconnect()
+        done = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "merge", str(old), str(new), "-o", str(merged)],
+                              capture_output=True, text=True)
+        if done.returncode != 0:
+            raise OutputError(f"{recording}: cannot add the videos (rerun rrd merge: {done.stderr.strip().splitlines()[-1:]})")
+        write_bytes(recording, merged.read_bytes())
