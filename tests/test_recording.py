@@ -222,3 +222,73 @@ def test_connect_without_a_viewer_warns_and_still_writes_the_file(tmp_path, caps
     assert main(["run", "paper-case2-dobc", "--duration", "2", "--connect", url, "--out", str(out)]) == 0
     assert f"no rerun viewer at {url}" in capsys.readouterr().err
     assert verify(out / "recording.rrd").returncode == 0
+
+
+def test_blueprint_holds_the_review_views():
+    import rerun.blueprint as rrb
+
+    from consensus_mj.io.recording import build_blueprint
+
+    def names(part) -> list:
+        found = [(type(part).__name__, getattr(part, "origin", None))]
+        for child in getattr(part, "contents", None) or []:
+            found += names(child)
+        return found
+
+    blueprint = build_blueprint([("", "DOBC")], ("x", "y"), n_agents=4, bounds=(np.zeros(2), np.ones(2)), videos={""})
+    views = names(blueprint.root_container)
+    origins = {str(origin) for _, origin in views if origin is not None}
+    for origin in ("world", "video", "summary", "comm", "events", "plots/estimation_error/x", "plots/estimation_error/y",
+                   "plots/estimation_error_log10", "plots/error_norms", "plots/error_norms_log10", "plots/position/x"):
+        assert origin in origins, origin
+    compare = build_blueprint([("dobc/", "DOBC"), ("open/", "open")], ("x",), n_agents=4)
+    origins = {str(origin) for _, origin in names(compare.root_container) if origin is not None}
+    assert {"compare/error/x", "compare/error_log10", "dobc/world", "open/world", "open/summary"} <= origins
+    assert isinstance(blueprint, rrb.Blueprint)
+
+
+def test_recording_holds_the_new_entities(recorded_run):
+    found = entities(recorded_run / "recording.rrd")
+    for entity in ("/plots/estimation_error/x", "/plots/estimation_error_log10", "/plots/error_norms", "/world/leader_pin"):
+        assert entity in found, entity
+    with np.load(recorded_run / "trajectory.npz") as data:
+        err = data["d"] - data["d_hat"]
+    _, values = entity_rows(recorded_run / "recording.rrd", "/plots/estimation_error/y", "Scalars:scalars")
+    np.testing.assert_allclose(np.array(values)[:, 4], np.sqrt(np.mean(err[:, :, 1] ** 2, axis=1)), rtol=1e-6, atol=1e-12)
+
+
+def test_render_writes_a_decodable_video_into_a_valid_recording(tmp_path):
+    av = pytest.importorskip("av")
+    from consensus_mj.io.video import RenderFailed, probe
+
+    try:
+        probe()
+    except RenderFailed as error:
+        pytest.skip(str(error))
+    out = tmp_path / "run"
+    assert main(["run", "paper-case2-dobc", "--duration", "2", "--out", str(out), "--render", "--render-size", "160x90",
+                 "--render-fps", "10"]) == 0
+    with av.open(str(out / "video.mp4")) as container:
+        stream = container.streams.video[0]
+        frames = list(container.decode(stream))
+        assert stream.codec_context.name == "h264" and (stream.width, stream.height) == (160, 90)
+    assert len(frames) == 21  # t = 0, 0.1, ..., 2.0 s
+    assert frames[0].format.name == "yuv420p"
+    times, _ = entity_rows(out / "recording.rrd", "/video", "VideoFrameReference:timestamp")
+    np.testing.assert_allclose(times, np.arange(21) * 0.1, atol=1e-6)
+    assert verify(out / "recording.rrd").returncode == 0
+    # consensus-mj render on the existing run: same frames again, the recording keeps its data and gets the video.
+    (out / "video.mp4").unlink()
+    assert main(["render", str(out), "--render-size", "160x90", "--render-fps", "10"]) == 0
+    with av.open(str(out / "video.mp4")) as container:
+        assert sum(1 for _ in container.decode(video=0)) == 21
+    assert {"/video", "/plots/error/x"} <= entities(out / "recording.rrd")
+    assert verify(out / "recording.rrd").returncode == 0
+
+
+def test_render_without_gl_is_one_line_exit_2(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    assert main(["run", "paper-case2-dobc", "--duration", "1", "--render", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--render" in err
+    assert not (tmp_path / "o").exists()
