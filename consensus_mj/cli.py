@@ -283,7 +283,7 @@ def _analyze(args) -> int:
     from .sim.pipeline import prepare
     from .sim.results import to_json
 
-    prepared = prepare(args.scenario, seed=args.seed, allow_unproven=True)
+    prepared = prepare(args.scenario, seed=args.seed, allow_unproven=True, full_proof=True)
     report = prepared.proof.report
     if args.json:
         print(json.dumps(to_json(report), indent=2))

@@ -1,5 +1,6 @@
 """consensus-mj check: bundled bounds hold, tightened bounds fail, JUnit output."""
 
+import re
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -35,8 +36,9 @@ def test_a_bound_tightened_below_the_measured_value_fails(tmp_path, capsys):
     measured = {row.key: row.value for row in check_scenario(scenario)}
     text = (scenarios_dir() / "paper-case2-dobc.toml").read_text()
     bound = measured["max_rms_after_transient"] * 0.5
-    text = text.replace("max_rms_after_transient = 0.0231", f"max_rms_after_transient = {bound:.6g}")
-    text = text.replace("min_dobc_improvement = 9.5", f"min_dobc_improvement = {measured['min_dobc_improvement'] * 2:.6g}")
+    text, replaced = re.subn(r"max_rms_after_transient = [0-9.]+", f"max_rms_after_transient = {bound:.6g}", text)
+    text, replaced_too = re.subn(r"min_dobc_improvement = [0-9.]+", f"min_dobc_improvement = {measured['min_dobc_improvement'] * 2:.6g}", text)
+    assert replaced == replaced_too == 1
     path = tmp_path / "tight.toml"
     path.write_text(text)
     report = tmp_path / "tight.xml"

@@ -85,8 +85,12 @@ def prepare(
     seed: int | None = None,
     duration: float | None = None,
     allow_unproven: bool = False,
+    full_proof: bool = False,
 ) -> Prepared:
     """Load (a path or bundled name), apply overrides, realize, prove and gate.
+
+    ``full_proof`` also computes what only informs (``consensus-mj analyze``):
+    see :func:`~consensus_mj.sim.proof.prove`.
 
     Raises
     ------
@@ -105,7 +109,7 @@ def prepare(
     setup = realize(scenario)
     loaded = time.perf_counter()
     ensure_eigenvalues(setup.graphs)
-    proof = prove(setup, plant=kind)
+    proof = prove(setup, plant=kind, full=full_proof)
     log.debug("load and realize %.3f s, proof %.3f s: %s", loaded - started, time.perf_counter() - loaded, proof.verdict)
     gate(proof, allow_unproven=allow_unproven)
     overrides = {k: v for k, v in (("plant", plant), ("seed", seed), ("duration", duration)) if v is not None}
@@ -117,14 +121,9 @@ def prepare_setup(setup: Setup, *, plant: str = "ideal", allow_unproven: bool = 
     if plant == "mujoco":
         physics_substeps(setup.scenario)
     ensure_eigenvalues(setup.graphs)
-    proof = prove(setup, plant=plant)
+    proof = prove(setup, plant=plant, full=False)
     gate(proof, allow_unproven=allow_unproven)
     return Prepared(scenario=setup.scenario, setup=setup, proof=proof, plant=plant, allow_unproven=allow_unproven)
-
-
-def intersample_of(scenario: Scenario) -> str:
-    """``controller.intersample`` ("hold" or "model"; the spec key may not exist yet: "hold")."""
-    return getattr(scenario, "intersample", "hold")
 
 
 def make_plant(setup: Setup, kind: str) -> Plant:
@@ -187,7 +186,7 @@ def execute(
         gamma=s.gamma,
         control_period=s.control_period,
         observer=observer,
-        intersample=intersample_of(s),
+        intersample=s.intersample,
     )
     n_steps = s.n_control_steps()
     x_ref, _ = reference_samples(setup.reference, s.control_period, n_steps)

@@ -49,7 +49,7 @@ def sampled_loop(setup: Setup, plant: str = "ideal") -> tuple[sampled.SampledLoo
     numbers are then the ideal plant's, and the text says so).
     """
     s = setup.scenario
-    intersample = getattr(s, "intersample", "hold")
+    intersample = s.intersample
     common = dict(gamma=s.gamma, h=s.control_period, W=s.W, C=s.C, K=s.K, observer=s.observer, intersample=intersample)
     if plant == "mujoco":
         config = s.plant
@@ -66,7 +66,7 @@ def _finite(value):
     return None if value is None or not math.isfinite(value) else float(value)
 
 
-def prove(setup: Setup, *, plant: str = "ideal") -> Proof:
+def prove(setup: Setup, *, plant: str = "ideal", full: bool = True) -> Proof:
     """The sampled-data loop that runs (the gate), and the paper's continuous conditions (information).
 
     Sampled data (:mod:`consensus_mj.model.sampled`), for the plant kind
@@ -82,6 +82,11 @@ def prove(setup: Setup, *, plant: str = "ideal") -> Proof:
     stable for its schedule (growth rate < 0; where the product is too large
     to form, every mode Schur stable and the run's dwell at least the
     dwell-time certificate).
+
+    ``full=False`` (what a run needs) skips what only informs: the
+    continuous loop over the schedule, the common Lyapunov functions, and
+    the schedule bisection and dwell time when the growth rate already
+    decides; those entries are then None ("computed by analyze").
     """
     s = setup.scenario
     h = s.control_period
@@ -118,14 +123,15 @@ def prove(setup: Setup, *, plant: str = "ideal") -> Proof:
         c_schedule_bound = bound
     else:
         growth = sampled.schedule_growth_rate(loop, laplacians, segments)
-        schedule_bound = sampled.gamma_bound_schedule(loop, laplacians, segments)
-        c_growth = sampled.continuous_schedule_growth_rate(s.gamma, laplacians, segments, h)
-        c_schedule_bound = sampled.continuous_gamma_bound_schedule(laplacians, segments, h)
+        decided = growth is not None and growth < 0
+        schedule_bound = sampled.gamma_bound_schedule(loop, laplacians, segments) if full or not decided else None
+        c_growth = sampled.continuous_schedule_growth_rate(s.gamma, laplacians, segments, h) if full else None
+        c_schedule_bound = sampled.continuous_gamma_bound_schedule(laplacians, segments, h) if full else None
     Ls = [laplacians[i] for i in used]
-    dwell = sampled.dwell_time_s(loop, Ls) if not single else 0.0
+    dwell = 0.0 if single else (sampled.dwell_time_s(loop, Ls) if full or growth is None else None)
     switching = {
-        "cqlf_continuous": None if single else sampled.cqlf_continuous(s.gamma, Ls),
-        "cqlf_sampled": None if single else sampled.cqlf_sampled(loop, Ls),
+        "cqlf_continuous": None if single or not full else sampled.cqlf_continuous(s.gamma, Ls),
+        "cqlf_sampled": None if single or not full else sampled.cqlf_sampled(loop, Ls),
         "dwell_time_s": _finite(dwell) if dwell is None or math.isfinite(dwell) else None,
         "min_dwell_in_run_s": min(segments.samples) * h if not single else None,
     }
@@ -196,8 +202,9 @@ def prove(setup: Setup, *, plant: str = "ideal") -> Proof:
         verdict = "UNPROVEN: " + "; ".join(problems) + f" [{where}]; {continuous_text} (information)"
     else:
         verdict = (
-            f"proven: {basis}, gamma = {s.gamma:g} < {_fmt(schedule_bound)} (sampled schedule bound), "
-            f"< {_fmt(per_mode_bound)} (sampled per-mode bound) [{where}]"
+            f"proven: {basis}, gamma = {s.gamma:g}"
+            + (f" < {_fmt(schedule_bound)} (sampled schedule bound)," if schedule_bound is not None else "")
+            + f" < {_fmt(per_mode_bound)} (sampled per-mode bound) [{where}]"
         )
         verdict += ", W + K C Hurwitz" if observer is not None else ", no observer"
         verdict += f"; {continuous_text} (information)"

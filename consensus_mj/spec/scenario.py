@@ -213,7 +213,7 @@ class Scenario:
     divergence_limit: float
     regression: dict = field(default_factory=dict)
     recording_rate: float | None = None
-    intersample: str = "hold"
+    intersample: str = "model"
     sweep: SweepTable | None = None
     source_bytes: bytes = field(default=b"", repr=False, compare=False)
 

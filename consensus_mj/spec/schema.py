@@ -457,7 +457,9 @@ class Controller(_Table):
     control_period: float = Field(0.01, gt=0.0, le=1.0, json_schema_extra={"minimum": 1e-5},
                                   description="hold interval h [s] in [1e-5, 1]")
     intersample: Literal["hold", "model"] = Field(
-        "hold", description="between samples: 'hold' the control (zero-order hold) or 'model' it")
+        "model", description="what law (26) holds over each interval: 'hold' its value at the sample (plain ZOH), "
+        "or 'model' (default): its interval mean predicted from the controller's own models of u0 and W "
+        "(docs/theory.md; within 1.05x of continuous time at h = 10 ms, against 1.5x for 'hold')")
 
     @field_validator("control_period")
     @classmethod
