@@ -77,7 +77,7 @@ BAD = [
     ("zero duration", ("duration = 60.0", "duration = 0.0"), "duration: expected a number > 0"),
     ("negative period", ("period = 5.0", "period = -5.0"), "topology.period: expected a number > 0"),
     ("negative control period", ("control_period = 0.01", "control_period = -0.01"), "controller.control_period: expected a number > 0"),
-    ("gamma above bound", ("gamma = 2.0", "gamma = 20.0"), "controller.gamma: 20.0 is not below the sampled-data schedule bound 13.68"),
+    ("gamma above bound", ("gamma = 2.0", "gamma = 20.0"), "controller.gamma: 20.0 is not below the sampled-data schedule bound 15.86"),
     ("non-Hurwitz K", ("K = [-3.0, 1.0]", "K = [3.0, 1.0]"), "observer.K: W + K C is not Hurwitz"),
     ("ragged array", ("W = [[0.0, 2.0], [-2.0, 0.0]]", "W = [[0.0, 2.0], [-2.0]]"), "disturbance.W: expected a rectangular"),
     ("nan", ("gamma = 2.0", "gamma = nan"), "controller.gamma: expected a finite number"),

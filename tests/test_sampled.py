@@ -35,7 +35,8 @@ def _setup(scenario, base, schedule=None, graphs=None):
 
 @pytest.fixture(scope="module")
 def paper():
-    return load_scenario("paper-case2-dobc").realize()
+    """The paper case with the plain zero-order hold: the reviewer's reference numbers are for it."""
+    return load_scenario("paper-case2-dobc").replace(intersample="hold").realize()
 
 
 def _law7_radius(Lbar, gamma, h):

@@ -39,7 +39,7 @@ def test_the_bundled_scenario_is_accepted_and_keeps_its_bytes(tmp_path):
     path = tmp_path / "copy.toml"
     path.write_bytes(BASE.encode())
     s = load_scenario(path)
-    assert s.source_bytes == BASE.encode() and s.intersample == "hold"
+    assert s.source_bytes == BASE.encode() and s.intersample == "model"  # the default (docs/theory.md, section 5)
     assert not s.W.flags.writeable and not s.xi0.flags.writeable and not s.K.flags.writeable
     assert parse("[controller]", '[controller]\nintersample = "model"').intersample == "model"
     refused("[controller]", '[controller]\nintersample = "zoh"', r"controller.intersample: expected one of 'hold' or 'model'")
@@ -68,8 +68,8 @@ def test_the_bundled_scenario_is_accepted_and_keeps_its_bytes(tmp_path):
     ("{ amplitude = 1.0, frequency = 1.0 },", "{ amplitude = 1.0, frequency = -1.0 },", r"reference.x.sines\[0\].frequency: expected a number >= 0"),
     ("settling_tolerance = 0.05", "settling_tolerance = 1e10", r"metrics.settling_tolerance: expected a number <= 1e9"),
     ("settling_tolerance = 0.05", "divergence_limit = 0.0", r"metrics.divergence_limit: expected a number > 0"),
-    ("max_settling_time = 37.1", "max_settling_time = inf", r"regression.max_settling_time: expected a finite number"),
-    ("max_settling_time = 37.1", "max_settling_time = -1.0", r"regression.max_settling_time: expected a number > 0"),
+    ("max_settling_time = 33.9", "max_settling_time = inf", r"regression.max_settling_time: expected a finite number"),
+    ("max_settling_time = 33.9", "max_settling_time = -1.0", r"regression.max_settling_time: expected a number > 0"),
     ("W = [[0.0, 2.0], [-2.0, 0.0]]", "W = [[0.0, 2e7], [-2.0, 0.0]]", r"disturbance.W\[0\]\[1\]: expected a number in"),
     ("[1, 2], [1, 4]", "[1, 2, nan], [1, 4]", r"topology.graphs\[0\].edges\[0\]\[2\]: expected a finite number, got nan"),
     ("[1, 2], [1, 4]", "[1, 2, 1e300], [1, 4]", r"topology.graphs\[0\].edges\[0\]\[2\]: expected a weight in \(0, 1e6\]"),
@@ -294,4 +294,4 @@ def test_the_sweep_table_and_sweep_bounds_are_validated():
     refused("[plant]", '[sweep]\nseeds = "x"\n\n[plant]', r"sweep.seeds: expected a name matching")
     refused("[plant]", '[sweep]\nseeds = "1-2"\nsteps = 3\n\n[plant]', r"sweep.steps: unknown key")
     refused("[plant]", '[sweep]\nset = {}\n\n[plant]', r"sweep.seeds: missing")
-    refused("max_settling_time = 37.1", "max_failed_runs = -1", r"regression.max_failed_runs: expected an integer >= 0")
+    refused("max_settling_time = 33.9", "max_failed_runs = -1", r"regression.max_failed_runs: expected an integer >= 0")

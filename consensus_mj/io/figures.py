@@ -5,38 +5,21 @@ Needs the optional extra ``plot`` (matplotlib); reads a run directory.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ..colors import LEADER_COLOR, PLOTTED_AGENTS, agent_colors
 from .outputs import OutputError
+from .runread import load_run_dir
 
 __all__ = ["plot_run_dir", "plot_sweep_dir"]
 
 
 
 def _load(run_dir: Path) -> list[tuple[str, dict, dict]]:
-    """[(label, arrays, metrics)] for a run or a compare directory."""
-    metrics_path = run_dir / "metrics.json"
-    try:
-        metrics = json.loads(metrics_path.read_text())
-    except (OSError, ValueError) as error:
-        raise OutputError(f"{metrics_path}: cannot read run metrics ({error})") from None
-    runs = []
-    if "runs" in metrics:  # consensus-mj compare
-        items = [(label, run_dir / f"trajectory_{label}.npz", m) for label, m in metrics["runs"].items()]
-    else:
-        items = [("dobc" if metrics["dobc"] else "open", run_dir / "trajectory.npz", metrics)]
-    for label, path, run_metrics in items:
-        try:
-            with np.load(path) as data:
-                arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError) as error:
-            raise OutputError(f"{path}: cannot read trajectory ({error})") from None
-        runs.append((label, arrays, run_metrics))
-    return runs
+    """[(label, arrays, metrics)] for a run or a compare directory (checked: :mod:`.runread`)."""
+    return [(run.label or ("dobc" if run.metrics["dobc"] else "open"), run.arrays, run.metrics) for run in load_run_dir(run_dir)]
 
 
 def _shown_note(n: int) -> str:

@@ -29,7 +29,6 @@ if "mujoco" in sys.modules and "MUJOCO_GL" not in os.environ:  # pragma: no cove
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 from fractions import Fraction  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -78,14 +77,14 @@ def probe() -> None:
 
 
 def _labels(run_dir: Path) -> list[tuple[str, Path, dict]]:
-    """[(label, trajectory path, run metrics)]: ("", trajectory.npz) or one per compare run."""
+    """[(label, trajectory path, run metrics)]: ("", trajectory.npz) or one per compare run (checked)."""
+    from .outputs import OutputError
+    from .runread import load_run_dir
+
     try:
-        metrics = json.loads((run_dir / "metrics.json").read_text())
-    except (OSError, ValueError) as error:
-        raise RenderError(f"{run_dir / 'metrics.json'}: cannot read run metrics ({error})") from None
-    if "runs" in metrics:
-        return [(label, run_dir / f"trajectory_{label}.npz", m) for label, m in metrics["runs"].items()]
-    return [("", run_dir / "trajectory.npz", metrics)]
+        return [(run.label, run.trajectory, run.metrics) for run in load_run_dir(run_dir)]
+    except OutputError as error:
+        raise RenderError(str(error)) from None
 
 
 class _Camera:

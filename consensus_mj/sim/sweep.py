@@ -167,7 +167,8 @@ def execute_packed(scenarios: list[Scenario], plant: str, *, dobc: bool = True,
         physics_substeps(s0)
     controller = PackedDOBC([
         dict(graphs=su.graphs, reference=su.reference, exosystem=su.scenario.exosystem, K=su.scenario.K,
-             gamma=su.scenario.gamma, control_period=su.scenario.control_period, observer=dobc and su.scenario.observer)
+             gamma=su.scenario.gamma, control_period=su.scenario.control_period, observer=dobc and su.scenario.observer,
+             intersample=su.scenario.intersample)
         for su in setups
     ])
     packed = _pack_setup(setups)
