@@ -216,3 +216,26 @@ def test_wind_as_qfrc_applied_is_the_same_physics(name):
     via_qfrc = simulate(scenario.replace(plant=plant))
     np.testing.assert_allclose(via_qfrc.x, via_xfrc.x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(via_qfrc.u, via_xfrc.u, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (('mass="1"', 'mass="0"'), "inertial mass: expected number(s) > 0, got '0'"),
+        (('mass="1"', 'mass="nan"'), "inertial mass: expected 1 finite number(s), got 'nan'"),
+        (('<geom name="robot_shell"/>', ""), "has no geom 'robot_shell' in body 'robot'"),
+        (('diaginertia="0.006458 0.006458 0.01125"', 'diaginertia="1 -2 3"'), "inertial diaginertia: expected number(s) > 0"),
+        (('<joint name="robot_y" axis="0 1 0"/>', '<joint name="robot_y" axis="0 1 0" range="1"/>'), "plant.robot:"),
+    ],
+)
+def test_a_bad_user_robot_is_one_line_and_leaves_no_file(tmp_path, monkeypatch, capsys, edit, expected):
+    monkeypatch.chdir(tmp_path)
+    text = (models_dir() / "point_mass_robot.xml").read_text()
+    assert edit[0] in text
+    (tmp_path / "robot.xml").write_text(text.replace(*edit))
+    scenario = (scenarios_dir() / "paper-case2-dobc.toml").read_text().replace('robot = "point_mass"', 'robot = "robot.xml"')
+    (tmp_path / "s.toml").write_text(scenario)
+    assert main(["run", "s.toml", "--duration", "1", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "s.toml: plant.robot: " in err and expected in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.xml", "s.toml"]  # no MUJOCO_LOG.TXT, no output

@@ -90,14 +90,15 @@ def test_blueprint_and_content_are_there(recorded_run):
     assert verify(path).returncode == 0
 
 
-def test_summary_holds_bounds_and_verdict(recorded_run):
+def test_summary_holds_results_and_verdict_and_conditions_hold_the_bounds(recorded_run):
+    texts = {}
     for chunk in RrdReader(recorded_run / "recording.rrd").store().stream():
-        if chunk.entity_path == "/summary":
+        if chunk.entity_path in ("/summary", "/conditions"):
             text = chunk.to_record_batch().column("TextDocument:text").to_pylist()[0]
-            text = text[0] if isinstance(text, list) else text
-            assert "14.57" in text and "2.218" in text and "Verdict" in text
-            return
-    pytest.fail("no summary")
+            texts[chunk.entity_path] = text[0] if isinstance(text, list) else text
+    assert "Verdict:** proven" in texts["/summary"] and "rms x - x0 after" in texts["/summary"]
+    assert "14.57" in texts["/conditions"] and "2.218" in texts["/conditions"] and "sampled-data" in texts["/conditions"]
+    assert len(texts["/summary"].splitlines()) <= 22  # fits the default pane (checked by eye in the viewer)
 
 
 def test_no_record_skips_the_file(tmp_path):
@@ -179,7 +180,7 @@ def test_plot_writes_the_paper_style_figures(recorded_run, tmp_path):
 def test_plot_of_a_missing_run_is_one_line(tmp_path, capsys):
     assert main(["plot", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "metrics.json: cannot read run metrics" in err
+    assert err.count("\n") == 1 and "nothing: not a run directory (no such directory)" in err
 
 
 def _free_port() -> int:

@@ -18,7 +18,7 @@ Entity layout under a run's root (``""`` for one run, ``dobc/`` and
 * ``comm/graph``: the directed communication graph with the leader as node
   ``0``, logged at the start and at every switch;
 * ``events``: switches, warnings, divergence, interruption;
-* ``summary``: scenario, gains, bounds and verdict as markdown.
+* ``summary``: status, results and the verdict as markdown; ``conditions``: gains, bounds, every condition checked.
 """
 
 from __future__ import annotations
@@ -426,7 +426,6 @@ def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[st
     def fmt(value, spec=".4g"):
         return "—" if value is None else format(value, spec)
 
-    bound = report["theorem4_bound_exact"]
     lines = [
         f"### {title}",
         "",
@@ -441,11 +440,26 @@ def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[st
         f"| settling time ({tr.settling_tolerance:g} m) | {fmt(tr.settling_time, '.2f')} s |",
         f"| rms d - d_hat after {metrics.transient_s:g} s | {fmt(dist.rms_estimation_error_after_transient)} m/s |",
         "",
-        f"**Verdict:** {report['verdict']}",
+        f"**Verdict:** {report['verdict'].split(' [', 1)[0]} (details: Conditions)",
         "",
         *[f"- {note}" for note in notes],
+    ]
+    return "\n".join(lines)
+
+
+def _conditions_markdown(setup, result, report: dict, title: str) -> str:
+    """The gains, the plant, every condition checked and the full verdict (the Conditions tab)."""
+    s = setup.scenario
+    metrics = result.metrics
+
+    def fmt(value, spec=".4g"):
+        return "—" if value is None else format(value, spec)
+
+    bound = report["theorem4_bound_exact"]
+    lines = [
+        f"### {title}: gains and conditions",
         "",
-        "**Gains and conditions**",
+        f"**Verdict:** {report['verdict']}",
         "",
         f"- gamma = {s.gamma:g}; Theorem 4 bound (10), exact: **{fmt(None if bound == float('inf') else bound)}**; "
         f"the paper's quoted form min Re/Im^2: {fmt(None if report['theorem4_bound_paper_form'] == float('inf') else report['theorem4_bound_paper_form'])}",
@@ -486,6 +500,7 @@ def log_run(rec: rr.RecordingStream, root: str, setup, result: RunResult, *, rep
         + "; *_log10 plots show the decay",
     ]
     rec.log(log.path("summary"), rr.TextDocument(_summary_markdown(setup, result, report, title, notes=notes), media_type=rr.MediaType.MARKDOWN), static=True)
+    rec.log(log.path("conditions"), rr.TextDocument(_conditions_markdown(setup, result, report, title), media_type=rr.MediaType.MARKDOWN), static=True)
     _events(log, result)
     _graph(log, setup, result)
     if len(result.t):
@@ -595,6 +610,7 @@ def build_blueprint(
             world,
             rrb.Tabs(
                 rrb.TextDocumentView(origin=f"{root}summary", name="Summary"),
+                rrb.TextDocumentView(origin=f"{root}conditions", name="Conditions"),
                 graph,
                 rrb.TextLogView(origin=f"{root}events", name="Events"),
             ),
@@ -611,7 +627,8 @@ def build_blueprint(
     for root, name in runs:
         world, graph, tabs = _run_views(root, axes, name, n_agents=n_agents, bounds=bounds, video=root in videos)
         worlds.append(world)
-        below += [rrb.TextDocumentView(origin=f"{root}summary", name=f"{name}: Summary"), graph,
+        below += [rrb.TextDocumentView(origin=f"{root}summary", name=f"{name}: Summary"),
+                  rrb.TextDocumentView(origin=f"{root}conditions", name=f"{name}: Conditions"), graph,
                   rrb.TextLogView(origin=f"{root}events", name=f"{name}: Events")]
         plot_tabs += tabs
     left = rrb.Vertical(rrb.Horizontal(*worlds) if not videos else rrb.Vertical(*worlds), rrb.Tabs(*below), row_shares=[1, 1])

@@ -19,7 +19,9 @@ substep (closed form from the exosystem), so the wind impulse is exact.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -83,7 +85,31 @@ def load_robot_template(robot: str) -> ET.Element:
     for what, query in required.items():
         if template.find(query) is None:
             raise ValueError(f"robot model {Path(path).name} has no {what}")
+    body = template.find("worldbody/body[@name='robot']")
+    if body.find("geom[@name='robot_shell']") is None:
+        raise ValueError(f"robot model {Path(path).name} has no geom 'robot_shell' in body 'robot' (its visible shape)")
+    inertial = body.find("inertial")
+    _positive_numbers(path, "inertial mass", inertial.get("mass"), 1)
+    _positive_numbers(path, "inertial diaginertia", inertial.get("diaginertia"), 3)
+    _numbers(path, "body 'robot' pos", body.get("pos", "0 0 0"), 3)
     return template
+
+
+def _numbers(path, what: str, text: str | None, count: int) -> list[float]:
+    try:
+        values = [float(v) for v in (text or "").split()]
+    except ValueError:
+        values = []
+    if len(values) != count or not all(np.isfinite(values)):
+        raise ValueError(f"robot model {Path(path).name}: {what}: expected {count} finite number(s), got {text!r}")
+    return values
+
+
+def _positive_numbers(path, what: str, text: str | None, count: int) -> list[float]:
+    values = _numbers(path, what, text, count)
+    if not all(v > 0 for v in values):
+        raise ValueError(f"robot model {Path(path).name}: {what}: expected number(s) > 0, got {text!r}")
+    return values
 
 
 def build_team_xml(
@@ -268,7 +294,10 @@ class MujocoPlant:
                 leader_position=leader,
                 frame=frame,
             )
-            self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+            # MuJoCo writes MUJOCO_LOG.TXT into the working directory when it
+            # refuses a model: compile in a scratch directory instead.
+            with tempfile.TemporaryDirectory(prefix="consensus-mj-compile-") as scratch, contextlib.chdir(scratch):
+                self.model = mujoco.MjModel.from_xml_string(self.model_xml)
         except ValueError as error:  # a bad template, or MuJoCo refusing the model
             raise ScenarioError(f"{s.source}: plant.robot: {' '.join(str(error).split())}") from None
         self.data = mujoco.MjData(self.model)
