@@ -32,14 +32,41 @@ from ..resources import models_dir
 from ..spec.scenario import ScenarioError
 from ..spec.setup import MUJOCO_AXES as SLIDE_AXES, Setup, physics_substeps
 
-__all__ = ["build_team_xml", "MujocoPlant", "ROBOT_FILES"]
+__all__ = ["build_team_xml", "MujocoPlant", "DiffDrivePlant", "diff_drive_parameters", "ROBOT_FILES", "DIFF_DRIVE_DEFAULTS"]
 
-ROBOT_FILES = {"point_mass": "point_mass_robot.xml", "planar": "planar_robot.xml"}
+ROBOT_FILES = {"point_mass": "point_mass_robot.xml", "planar": "planar_robot.xml", "diff_drive": "diff_drive_robot.xml"}
+DIFF_DRIVE = "diff_drive"
 # Force limit of the translation servo, as a speed: kv * 25 m/s (above any
 # command of the bundled scenarios; a saturating servo breaks the theory).
 FORCE_LIMIT_SPEED = 25.0
 # Below this commanded speed [m/s] the planar robots keep their heading.
 HEADING_MIN_SPEED = 0.05
+
+# Differential drive (docs/diff_drive.md). Parameters read from the plant
+# config with getattr (the scenario schema may not have them yet): default,
+# accepted range [low, high] (low excluded), unit.
+DIFF_DRIVE_DEFAULTS = {"handle_offset": 0.08, "wheel_kv": 0.0033, "friction": 1.0}
+DIFF_DRIVE_RANGES = {
+    "handle_offset": (0.0, 1.0, "m"),
+    "wheel_kv": (0.0, 1.0, "N m s/rad"),
+    "friction": (0.0, 5.0, ""),
+}
+# Divergence of a wheeled robot, checked with the plant's warnings (every
+# 50 ms of simulated time): chassis z axis tilted beyond TIP_OVER_DEG from
+# vertical, chassis lifted more than LIFT_OFF_M above its resting height, or a
+# yaw rate above SPIN_OUT_RAD_S (3x the drive's yaw-rate limit, see
+# docs/diff_drive.md).
+# Wheel-speed limit of the drive [rad/s]: 150 rad/s = 5 m/s at r = 0.033 m,
+# above the paper's reference (at most 3 m/s) but bounding the transient's
+# commands (idealized motors: a Burger's Dynamixel reaches ~6 rad/s).
+WHEEL_SPEED_LIMIT = 150.0
+# Yaw-rate limit of the drive [rad/s]: twice the paper's reference's fastest
+# turn (5 rad/s); the handle-point map alone asks u_lateral / l, 60 rad/s for
+# 5 m/s at l = 0.08 m in the transient, which spins the chassis off its wheels.
+YAW_RATE_LIMIT = 10.0
+TIP_OVER_DEG = 30.0
+LIFT_OFF_M = 0.05
+SPIN_OUT_RAD_S = 30.0
 
 
 def _num(value: float) -> str:
@@ -70,20 +97,43 @@ def load_robot_template(robot: str) -> ET.Element:
         template = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as error:
         raise ValueError(f"cannot read robot model {path} ({error})") from None
-    required = {
-        "default class 'robot' with <velocity> and <geom>": "default/default[@class='robot']/velocity",
-        "<geom> default in class 'robot'": "default/default[@class='robot']/geom",
-        "body 'robot'": "worldbody/body[@name='robot']",
-        "<inertial> with mass and diaginertia in body 'robot'": "worldbody/body[@name='robot']/inertial[@mass][@diaginertia]",
-        "slide joint 'robot_x'": ".//joint[@name='robot_x']",
-        "slide joint 'robot_y'": ".//joint[@name='robot_y']",
-        "actuator 'robot_vx'": "actuator/*[@name='robot_vx']",
-        "actuator 'robot_vy'": "actuator/*[@name='robot_vy']",
-    }
+    required = _DIFF_DRIVE_TEMPLATE if robot == DIFF_DRIVE else _SLIDE_TEMPLATE
     for what, query in required.items():
         if template.find(query) is None:
             raise ValueError(f"robot model {Path(path).name} has no {what}")
     return template
+
+
+# What a template must contain (element described -> ElementTree query).
+_SLIDE_TEMPLATE = {
+    "default class 'robot' with <velocity> and <geom>": "default/default[@class='robot']/velocity",
+    "<geom> default in class 'robot'": "default/default[@class='robot']/geom",
+    "body 'robot'": "worldbody/body[@name='robot']",
+    "<inertial> with mass and diaginertia in body 'robot'": "worldbody/body[@name='robot']/inertial[@mass][@diaginertia]",
+    "slide joint 'robot_x'": ".//joint[@name='robot_x']",
+    "slide joint 'robot_y'": ".//joint[@name='robot_y']",
+    "actuator 'robot_vx'": "actuator/*[@name='robot_vx']",
+    "actuator 'robot_vy'": "actuator/*[@name='robot_vy']",
+}
+# The differential-drive template (models/diff_drive_robot.xml): a chassis on
+# a free joint, wheel bodies with hinges and velocity servos, the handle site,
+# and default classes 'wheel' (tyre geom) and 'caster'.
+_DIFF_DRIVE_TEMPLATE = {
+    "default class 'robot' with <velocity> and <geom>": "default/default[@class='robot']/velocity",
+    "<geom> default in class 'robot'": "default/default[@class='robot']/geom",
+    "<geom> default in class 'wheel'": "default/default[@class='robot']/default[@class='wheel']/geom",
+    "body 'robot'": "worldbody/body[@name='robot']",
+    "<inertial> with mass and diaginertia in body 'robot'": "worldbody/body[@name='robot']/inertial[@mass][@diaginertia]",
+    "free joint 'robot_free' in body 'robot'": "worldbody/body[@name='robot']/freejoint[@name='robot_free']",
+    "site 'robot_handle' in body 'robot'": "worldbody/body[@name='robot']/site[@name='robot_handle']",
+    "geom 'robot_shell' in body 'robot'": "worldbody/body[@name='robot']/geom[@name='robot_shell']",
+    "wheel body 'robot_wheel_left' with an <inertial>": "worldbody/body[@name='robot']/body[@name='robot_wheel_left']/inertial",
+    "wheel body 'robot_wheel_right' with an <inertial>": "worldbody/body[@name='robot']/body[@name='robot_wheel_right']/inertial",
+    "hinge 'robot_wheel_left'": ".//joint[@name='robot_wheel_left']",
+    "hinge 'robot_wheel_right'": ".//joint[@name='robot_wheel_right']",
+    "actuator 'robot_wheel_left'": "actuator/velocity[@name='robot_wheel_left']",
+    "actuator 'robot_wheel_right'": "actuator/velocity[@name='robot_wheel_right']",
+}
 
 
 def build_team_xml(
@@ -96,6 +146,9 @@ def build_team_xml(
     contacts: bool,
     leader_position: np.ndarray | None = None,
     frame: tuple[np.ndarray, np.ndarray] | None = None,
+    handle_offset: float | None = None,
+    wheel_kv: float | None = None,
+    friction: float | None = None,
 ) -> str:
     """MJCF text of a team: the arena plus one copy of the robot per agent.
 
@@ -117,6 +170,12 @@ def build_team_xml(
         recordings show the moving leader).
     frame : (low, high) arrays of shape (2,), optional
         Region the camera should frame (default: the initial positions).
+    handle_offset, wheel_kv, friction : float, optional
+        ``robot="diff_drive"`` only (defaults :data:`DIFF_DRIVE_DEFAULTS`):
+        the controlled point's distance ahead of the axle [m], the wheel
+        servo gain [N m s/rad] and the tyre friction coefficient. For this
+        robot ``positions`` are the handle points (heading +x), ``kv`` is
+        not used and ``mass`` is the total mass (chassis scaled, wheels kept).
 
     Returns
     -------
@@ -124,6 +183,9 @@ def build_team_xml(
         Names: bodies ``agent_<i>`` (i from 1), joints ``agent_<i>_x``,
         ``agent_<i>_y`` (and ``agent_<i>_yaw``), actuators ``agent_<i>_vx``,
         ``agent_<i>_vy`` (and ``agent_<i>_yaw``), the body ``leader``.
+        Differential drive: bodies ``agent_<i>`` (free joint
+        ``agent_<i>_free``), ``agent_<i>_wheel_left``/``_right`` with hinges
+        and actuators of the same names, the site ``agent_<i>_handle``.
     """
     positions = np.asarray(positions, dtype=float)
     if positions.ndim != 2 or positions.shape[1] != 2:
@@ -134,12 +196,20 @@ def build_team_xml(
     arena.set("model", f"team_{n}_{robot}")
     arena.find("option").set("timestep", repr(float(timestep)))
 
+    diff_drive = robot == DIFF_DRIVE
     # Robot defaults, with the scenario's kv and force limit.
     robot_defaults = copy.deepcopy(template.find("default/default[@class='robot']"))
     velocity = robot_defaults.find("velocity")
-    velocity.set("kv", _num(kv))
-    limit = float(kv) * FORCE_LIMIT_SPEED
-    velocity.set("forcerange", f"{_num(-limit)} {_num(limit)}")
+    if diff_drive:  # wheel servo gain; the torque limit stays the template's (motor stall torque)
+        params = {**DIFF_DRIVE_DEFAULTS, **{k: v for k, v in (("handle_offset", handle_offset), ("wheel_kv", wheel_kv), ("friction", friction)) if v is not None}}
+        velocity.set("kv", _num(params["wheel_kv"]))
+        tyre = robot_defaults.find("default[@class='wheel']/geom")
+        mu = (tyre.get("friction") or "1 0.005 0.0001").split()
+        tyre.set("friction", " ".join([_num(params["friction"])] + mu[1:]))
+    else:
+        velocity.set("kv", _num(kv))
+        limit = float(kv) * FORCE_LIMIT_SPEED
+        velocity.set("forcerange", f"{_num(-limit)} {_num(limit)}")
     geom = robot_defaults.find("geom")
     geom.set("contype", "1" if contacts else "0")
     geom.set("conaffinity", "1" if contacts else "0")
@@ -147,8 +217,19 @@ def build_team_xml(
 
     body_template = template.find("worldbody/body[@name='robot']")
     inertial = body_template.find("inertial")
-    scale = float(mass) / float(inertial.get("mass"))
-    inertial.set("mass", repr(float(mass)))
+    if diff_drive:  # plant.mass is the total: scale the chassis, keep the wheels
+        wheels = sum(float(w.get("mass")) for w in body_template.findall("body/inertial"))
+        if not float(mass) > wheels:
+            raise ValueError(f"mass {float(mass)} kg is not above the wheels' {wheels} kg")
+        chassis = float(mass) - wheels
+        scale = chassis / float(inertial.get("mass"))
+        inertial.set("mass", repr(chassis))
+        handle = body_template.find("site[@name='robot_handle']")
+        hpos = handle.get("pos").split()
+        handle.set("pos", " ".join([_num(params["handle_offset"])] + hpos[1:]))
+    else:
+        scale = float(mass) / float(inertial.get("mass"))
+        inertial.set("mass", repr(float(mass)))
     inertia = np.array(inertial.get("diaginertia").split(), dtype=float) * scale
     inertial.set("diaginertia", " ".join(f"{v:.6g}" for v in inertia))
     z0 = float(body_template.get("pos").split()[2])
@@ -165,11 +246,14 @@ def build_team_xml(
                 value = element.get(attribute)
                 if value is not None and value.startswith("robot"):
                     element.set(attribute, prefix + value[len("robot") :])
-        body.set("pos", f"{_num(positions[i, 0])} {_num(positions[i, 1])} {_num(z0)}")
-        # ref = the body's initial coordinate: then qpos of a slide joint is the
-        # robot's world coordinate (qpos0 = ref puts it at its body position).
-        for axis, value in (("x", positions[i, 0]), ("y", positions[i, 1])):
-            body.find(f".//joint[@name='{prefix}_{axis}']").set("ref", _num(value))
+        if diff_drive:  # positions are the handle points; heading +x
+            body.set("pos", f"{_num(positions[i, 0] - params['handle_offset'])} {_num(positions[i, 1])} {_num(z0)}")
+        else:
+            body.set("pos", f"{_num(positions[i, 0])} {_num(positions[i, 1])} {_num(z0)}")
+            # ref = the body's initial coordinate: then qpos of a slide joint is the
+            # robot's world coordinate (qpos0 = ref puts it at its body position).
+            for axis, value in (("x", positions[i, 0]), ("y", positions[i, 1])):
+                body.find(f".//joint[@name='{prefix}_{axis}']").set("ref", _num(value))
         body.find("geom[@name='" + prefix + "_shell']").set("rgba", _rgba(colors[i]))
         worldbody.append(body)
         for act in actuator_templates:
@@ -225,8 +309,23 @@ class _regular_view:
             self.array[self.index] = values
 
 
+def _substep_mean_rows(exosystem, dt: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows giving the exact mean of d over each substep of a hold, and expm(W h).
+
+    ``d_mean_j = C Gamma_dt expm(W j dt) xi_k / dt = xi_k @ rows[j]``, rows of shape (S, m).
+    """
+    phi_dt, gamma_dt = expm_and_integral(exosystem.W, dt)
+    rows, power = [], np.eye(exosystem.order)
+    for _ in range(substeps):
+        rows.append(power.T @ gamma_dt.T @ exosystem.C / dt)
+        power = phi_dt @ power
+    return np.array(rows), power
+
+
 class MujocoPlant:
     """MuJoCo team behind :class:`~consensus_mj.plants.base.Plant`.
+
+    ``plant.robot = "diff_drive"`` makes this a :class:`DiffDrivePlant`.
 
     Parameters
     ----------
@@ -243,6 +342,11 @@ class MujocoPlant:
     """
 
     kind = "mujoco"
+
+    def __new__(cls, setup: Setup) -> "MujocoPlant":
+        if cls is MujocoPlant and getattr(setup.scenario.plant, "robot", None) == DIFF_DRIVE:
+            cls = DiffDrivePlant
+        return super().__new__(cls)
 
     def __init__(self, setup: Setup) -> None:
         s = setup.scenario
@@ -303,16 +407,10 @@ class MujocoPlant:
             self._wind_out = _regular_view(self.data.qfrc_applied, self.qvel_index)
         self.wind_target = config.wind
 
-        # Wind: kv times the exact mean of d over each substep j of a hold,
-        # d_mean_j = C Gamma_dt expm(W j dt) xi_k / dt  ->  xi_k @ wind_rows[j].
-        phi_dt, gamma_dt = expm_and_integral(self.exosystem.W, self.dt)
-        rows, power = [], np.eye(self.exosystem.order)
-        for _ in range(substeps):
-            rows.append(power.T @ gamma_dt.T @ self.exosystem.C / self.dt)
-            power = phi_dt @ power
         # Constant, contiguous factors of the hot path: forces = gain_T @ xi^T.
-        self._wind_gain_T = np.ascontiguousarray(self.kv * np.array(rows))  # (S, m)
-        self._hold_T = np.ascontiguousarray(power.T)  # expm(W h)^T
+        rows, hold = _substep_mean_rows(self.exosystem, self.dt, substeps)
+        self._wind_gain_T = np.ascontiguousarray(self.kv * rows)  # (S, m)
+        self._hold_T = np.ascontiguousarray(hold.T)  # expm(W h)^T
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
 
@@ -405,3 +503,235 @@ class MujocoPlant:
             return None
         names = [mujoco.mjtWarning(int(i)).name for i in new]
         return f"MuJoCo warning {', '.join(names)} at t = {self.data.time:.4f} s"
+
+
+def diff_drive_parameters(config, source: str) -> dict[str, float]:
+    """``handle_offset``, ``wheel_kv`` and ``friction`` of a plant config, checked.
+
+    Read with ``getattr`` and :data:`DIFF_DRIVE_DEFAULTS` (the scenario schema
+    may not define them yet).
+
+    Raises
+    ------
+    ScenarioError
+        ``<source>: plant.<key>: expected ..., got ...`` for a value that is
+        not a finite number in its range (:data:`DIFF_DRIVE_RANGES`).
+    """
+    values = {}
+    for key, default in DIFF_DRIVE_DEFAULTS.items():
+        value = getattr(config, key, default)
+        low, high, unit = DIFF_DRIVE_RANGES[key]
+        unit = f" {unit}" if unit else ""
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not ok or not np.isfinite(value) or not low < value <= high:
+            raise ScenarioError(f"{source}: plant.{key}: expected a number in ({low:g}, {high:g}]{unit}, got {value!r}")
+        values[key] = float(value)
+    return values
+
+
+class DiffDrivePlant(MujocoPlant):
+    """A team of differential-drive robots (``models/diff_drive_robot.xml``) on a floor with friction.
+
+    The per-axis commands ``u`` (n, 2) are velocities of each robot's handle
+    point, a distance ``l = plant.handle_offset`` ahead of the axle; they
+    become wheel-speed targets through the handle-point transformation
+    (docs/diff_drive.md)::
+
+        [v, omega] = diag(1, 1/l) R(theta)^T u,
+        w_R = (v + omega b / 2) / r,  w_L = (v - omega b / 2) / r,
+
+    so that without slip and with ideal wheel servos the handle point obeys
+    ``p' = u`` exactly. :meth:`positions` are the handle points,
+    :meth:`headings` the chassis yaw. The wind is a world-frame force
+    ``c d`` at the handle point, ``c = 2 wheel_kv / r^2`` the drive's
+    longitudinal damping (xfrc_applied at the centre of mass plus the torque
+    of the offset), which moves the handle point at ``d`` in steady state.
+
+    Raises
+    ------
+    ScenarioError
+        Bad ``plant.handle_offset``, ``wheel_kv``, ``friction`` or
+        ``mass``, axes other than x and y, or the control period not a
+        multiple of the timestep.
+    """
+
+    def __init__(self, setup: Setup) -> None:
+        s = setup.scenario
+        config = s.plant
+        substeps = physics_substeps(s)
+        if tuple(s.axes) != SLIDE_AXES:
+            raise ScenarioError(f"{s.source}: axes: a differential-drive robot needs both axes ['x', 'y'], got {list(s.axes)}")
+        params = diff_drive_parameters(config, s.source)
+        self.params = params
+        self.n_agents, self.n_axes = s.n_agents, s.n_axes
+        self.axis_columns = [0, 1]
+        origin = np.asarray(setup.initial_positions, dtype=float)
+        t_ref = np.linspace(0.0, s.duration, 200)
+        path = np.asarray(setup.reference.position(t_ref), dtype=float)
+        frame = (np.minimum(origin.min(axis=0), path.min(axis=0)), np.maximum(origin.max(axis=0), path.max(axis=0)))
+        try:
+            self.model_xml = build_team_xml(
+                robot=DIFF_DRIVE, positions=origin, kv=config.kv, mass=config.mass, timestep=config.timestep,
+                contacts=config.contacts, leader_position=path[0], frame=frame, **params,
+            )
+            self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+        except ValueError as error:
+            key = "mass" if "mass" in str(error) else "robot"
+            raise ScenarioError(f"{s.source}: plant.{key}: {' '.join(str(error).split())}") from None
+        self.data = mujoco.MjData(self.model)
+        self.kv = params["wheel_kv"]
+        self.substeps, self.h, self.dt = substeps, s.control_period, config.timestep
+        self.exosystem = s.exosystem
+        self.wind_target = "xfrc_applied"  # a force off the centre of mass needs its torque: qfrc is not offered
+        self.planar = False
+
+        m = self.model
+        name = lambda kind, label: mujoco.mj_name2id(m, kind, label)  # noqa: E731
+        J, A_, B_, G_, S_ = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY,
+                             mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_SITE)
+        agents = range(1, s.n_agents + 1)
+        self.body_ids = np.array([name(B_, f"agent_{i}") for i in agents])
+        free_q = np.array([m.jnt_qposadr[name(J, f"agent_{i}_free")] for i in agents])
+        free_v = np.array([m.jnt_dofadr[name(J, f"agent_{i}_free")] for i in agents])
+        self.qpos_index = free_q[:, None] + np.arange(7)[None, :]  # x y z qw qx qy qz
+        self.qvel_index = free_v[:, None] + np.arange(6)[None, :]  # v (world), omega (body frame)
+        self.ctrl_index = np.array([[name(A_, f"agent_{i}_wheel_left"), name(A_, f"agent_{i}_wheel_right")] for i in agents])
+        self._qfree = _regular_view(self.data.qpos, self.qpos_index)
+        self._vfree = _regular_view(self.data.qvel, self.qvel_index)
+        self._ctrl = _regular_view(self.data.ctrl, self.ctrl_index)
+        self._wrench = _regular_view(self.data.xfrc_applied.reshape(-1), self.body_ids[:, None] * 6 + np.arange(6)[None, :])
+
+        # Geometry from the compiled model (agent 1; every agent is a copy).
+        tyre = name(G_, "agent_1_tyre_left")
+        self.wheel_radius = float(m.geom_size[tyre, 0])
+        left, right = name(B_, "agent_1_wheel_left"), name(B_, "agent_1_wheel_right")
+        self.track = float(m.body_pos[left, 1] - m.body_pos[right, 1])
+        site = name(S_, "agent_1_handle")
+        self.handle_body = np.array(m.site_pos[site], dtype=float)  # (l, 0, h) in the chassis frame
+        self.handle_offset = float(self.handle_body[0])
+        # Lever of the wind from the centre of mass to the handle point (chassis frame).
+        self.wind_lever = self.handle_body - m.body_ipos[self.body_ids[0]]
+        self.rest_height = float(m.body_pos[self.body_ids[0], 2])
+        # Wind: the force c d_mean over each substep, c = 2 kv_wheel / r^2 (the
+        # drive's damping against a force along the chassis).
+        self.wind_damping = 2.0 * self.kv / self.wheel_radius**2
+        rows, hold = _substep_mean_rows(self.exosystem, self.dt, substeps)
+        self._wind_gain_T = np.ascontiguousarray(self.wind_damping * rows)
+        self._hold_T = np.ascontiguousarray(hold.T)
+        self.physics_steps = 0
+        self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+        self._positions = np.empty((self.n_agents, 2))
+        self._events: list[str] = []
+
+    def reset(self, positions: np.ndarray, xi0: np.ndarray) -> None:
+        """At rest, heading +x, handle points at ``positions`` (n, 2); exosystem states ``xi0`` (n, 2, m)."""
+        mujoco.mj_resetData(self.model, self.data)
+        q = np.zeros((self.n_agents, 7))
+        q[:, 0] = positions[:, 0] - self.handle_body[0]
+        q[:, 1] = positions[:, 1] - self.handle_body[1]
+        q[:, 2] = self.rest_height
+        q[:, 3] = 1.0
+        self._qfree.set(q)
+        mujoco.mj_forward(self.model, self.data)
+        n, S = self.n_agents, self.substeps
+        self._xi = np.array(xi0, dtype=float).reshape(-1, self.exosystem.order)
+        self._xi_next = np.empty_like(self._xi)
+        self._forces = np.empty((S, n * 2))
+        self._wrenches = np.zeros((S, n, 6))
+        self._d = np.empty(n * 2)
+        self._d_view = self._d.reshape(n, 2)
+        self.physics_steps = 0
+        self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+
+    def _rotation_columns(self) -> tuple[np.ndarray, ...]:
+        """(qpos rows, R[:, 0], R[:, 2]) of each chassis, from its quaternion."""
+        q = self._qfree.get()
+        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+        ex = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], axis=1)
+        ez = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+        return q, ex, ez
+
+    def positions(self) -> np.ndarray:
+        """Handle points (n, 2): ``p + R (l, 0, h)``, the site ``agent_<i>_handle`` computed from qpos.
+
+        (``site_xpos`` after ``mj_step`` belongs to the state before the last
+        integration step; this is the same point for the current state.)
+        """
+        q, ex, ez = self._rotation_columns()
+        l, _, h = self.handle_body
+        np.add(q[:, :2], l * ex[:, :2] + h * ez[:, :2], out=self._positions)
+        return self._positions
+
+    def headings(self) -> np.ndarray:
+        """Chassis yaw [rad], shape (n,)."""
+        q = self._qfree.get()
+        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+    def wheel_targets(self, u: np.ndarray) -> np.ndarray:
+        """Wheel-speed targets (n, 2) = (left, right) [rad/s] for handle velocities ``u`` (n, 2)."""
+        _, ex, _ = self._rotation_columns()
+        norm = np.hypot(ex[:, 0], ex[:, 1])
+        c, s = ex[:, 0] / norm, ex[:, 1] / norm  # heading in the floor plane
+        v = c * u[:, 0] + s * u[:, 1]
+        omega = np.clip((c * u[:, 1] - s * u[:, 0]) / self.handle_offset, -YAW_RATE_LIMIT, YAW_RATE_LIMIT)
+        half = 0.5 * self.track * omega
+        w = np.stack([v - half, v + half], axis=1) / self.wheel_radius
+        # Wheel-speed limit: scale both wheels of a robot alike (the path's
+        # curvature is kept, the speed along it is not).
+        fastest = np.abs(w).max(axis=1)
+        over = fastest > WHEEL_SPEED_LIMIT
+        if over.any():
+            w[over] *= (WHEEL_SPEED_LIMIT / fastest[over])[:, None]
+        return w
+
+    def advance(self, u: np.ndarray) -> None:
+        """Hold the handle-velocity commands ``u`` (n, 2) for one control period."""
+        model, data, step = self.model, self.data, mujoco.mj_step
+        self._ctrl.set(self.wheel_targets(u))
+        # Wind wrench at the centre of mass of a force f at the handle point:
+        # torque = lever x f, lever = R (handle - com) (held for the period).
+        _, ex, ez = self._rotation_columns()
+        lever = self.wind_lever[0] * ex + self.wind_lever[2] * ez
+        forces = self.wind_forces()  # (S, n, 2), world frame, f_z = 0
+        wrench = self._wrenches
+        wrench[..., :2] = forces
+        wrench[..., 3] = -lever[:, 2] * forces[..., 1]
+        wrench[..., 4] = lever[:, 2] * forces[..., 0]
+        wrench[..., 5] = lever[:, 0] * forces[..., 1] - lever[:, 1] * forces[..., 0]
+        view = self._wrench.view
+        for j in range(self.substeps):
+            if view is not None:
+                view[...] = wrench[j]
+            else:
+                self._wrench.set(wrench[j])
+            step(model, data)
+        np.matmul(self._xi, self._hold_T, out=self._xi_next)
+        self._xi, self._xi_next = self._xi_next, self._xi
+        self.physics_steps += self.substeps
+
+    def wind_forces(self) -> np.ndarray:
+        """Forces of the coming hold's substeps, shape (S, n, 2) [N], applied at the handle points."""
+        np.matmul(self._wind_gain_T, self._xi.T, out=self._forces)
+        return self._forces.reshape(self.substeps, self.n_agents, 2)
+
+    def warning(self) -> str | None:
+        """A MuJoCo warning, or a robot that tipped over, left the floor or spun out; else None."""
+        warning = super().warning()
+        if warning:
+            return warning
+        q, _, ez = self._rotation_columns()
+        t = self.data.time
+        tilt = np.degrees(np.arccos(np.clip(ez[:, 2], -1.0, 1.0)))
+        if np.any(tilt > TIP_OVER_DEG):
+            i = int(np.argmax(tilt))
+            return f"agent {i + 1} tipped over: chassis tilted {tilt[i]:.0f} deg from vertical (limit {TIP_OVER_DEG:g}) at t = {t:.3f} s"
+        lift = q[:, 2] - self.rest_height
+        if np.any(lift > LIFT_OFF_M):
+            i = int(np.argmax(lift))
+            return f"agent {i + 1} left the floor: chassis {lift[i]:.3f} m above its resting height (limit {LIFT_OFF_M:g} m) at t = {t:.3f} s"
+        yaw_rate = np.abs(self._vfree.get()[:, 5])
+        if np.any(yaw_rate > SPIN_OUT_RAD_S):
+            i = int(np.argmax(yaw_rate))
+            return f"agent {i + 1} spun out: yaw rate {yaw_rate[i]:.1f} rad/s (limit {SPIN_OUT_RAD_S:g}) at t = {t:.3f} s"
+        return None
