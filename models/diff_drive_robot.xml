@@ -38,15 +38,25 @@
       <default class="wheel">
         <!-- No joint damping or friction: the servo is the only drive force. -->
         <joint type="hinge" axis="0 1 0" damping="0" frictionloss="0" armature="0"/>
-        <!-- Tyre: floor contacts only (conaffinity 2 pairs with the arena's
-             contype 2; contype 0 keeps robots from touching each other).
-             condim 3: sliding friction, no torsional or rolling friction (a
-             thin tyre's contact patch is small). friction 1.0: rubber on a
-             hard lab floor; priority 1 makes the tyre's friction, not the
-             floor's, define the contact. solref 0.02 s, critically damped:
-             MuJoCo's default, >= 2 timesteps. Cylinder axis along the hinge. -->
-        <geom type="cylinder" size="0.033 0.009" zaxis="0 1 0" contype="0" conaffinity="2" condim="3" priority="1"
-              friction="1.0 0.005 0.0001" solref="0.02 1" mass="0" rgba="0.1 0.1 0.1 1"/>
+        <!-- Tyre contact: floor contacts only (conaffinity 2 pairs with the
+             arena's contype 2; contype 0 keeps robots from touching each
+             other). A sphere of the wheel radius, not a cylinder: it meets
+             the floor in one point under the hub, like a crowned tyre. A
+             cylinder touches with both rims (18 mm apart), which must scrub
+             sideways whenever the robot turns: a Coulomb yaw torque of about
+             mu N w / 2 per wheel that a soft servo cannot overcome (measured
+             yaw-rate deficits of 10-40 %, docs/diff_drive.md). condim 3:
+             sliding friction, no torsional or rolling friction. friction 1.0:
+             rubber on a hard lab floor; priority 1 makes the tyre's friction,
+             not the floor's, define the contact. solref 0.02 s, critically
+             damped: MuJoCo's default, >= 2 timesteps. -->
+        <geom type="sphere" size="0.033" contype="0" conaffinity="2" condim="3" priority="1"
+              friction="1.0 0.005 0.0001" solref="0.02 1" mass="0" rgba="0.1 0.1 0.1 0"/>
+      </default>
+      <default class="rim">
+        <!-- What the wheel looks like: an 18 mm wide disc, no contacts. -->
+        <geom type="cylinder" size="0.033 0.009" zaxis="0 1 0" contype="0" conaffinity="0" mass="0"
+              rgba="0.1 0.1 0.1 1"/>
       </default>
       <default class="caster">
         <!-- Ball caster: frictionless (condim 1, priority 1), load only. -->
@@ -87,11 +97,13 @@
         <inertial pos="0 0 0" mass="0.0285" diaginertia="8.53e-06 1.552e-05 8.53e-06"/>
         <joint name="robot_wheel_left" class="wheel"/>
         <geom name="robot_tyre_left" class="wheel"/>
+        <geom name="robot_rim_left" class="rim"/>
       </body>
       <body name="robot_wheel_right" pos="0 -0.08 0">
         <inertial pos="0 0 0" mass="0.0285" diaginertia="8.53e-06 1.552e-05 8.53e-06"/>
         <joint name="robot_wheel_right" class="wheel"/>
         <geom name="robot_tyre_right" class="wheel"/>
+        <geom name="robot_rim_right" class="rim"/>
       </body>
       <!-- Rear ball caster 81 mm behind the axle (URDF caster_back_link),
            its bottom on the floor: centre at z = 0.01 - r relative to the axle. -->

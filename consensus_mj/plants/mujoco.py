@@ -42,9 +42,10 @@ FORCE_LIMIT_SPEED = 25.0
 # Below this commanded speed [m/s] the planar robots keep their heading.
 HEADING_MIN_SPEED = 0.05
 
-# Differential drive (docs/diff_drive.md). Parameters read from the plant
-# config with getattr (the scenario schema may not have them yet): default,
-# accepted range [low, high] (low excluded), unit.
+# Differential drive (docs/diff_drive.md). Parameters of the plant config
+# (plant.handle_offset, wheel_kv, friction; validated by the scenario schema
+# and again here for configs built in code): default, accepted range
+# [low, high] (low excluded), unit.
 DIFF_DRIVE_DEFAULTS = {"handle_offset": 0.08, "wheel_kv": 0.0033, "friction": 1.0}
 DIFF_DRIVE_RANGES = {
     "handle_offset": (0.0, 1.0, "m"),
@@ -508,8 +509,8 @@ class MujocoPlant:
 def diff_drive_parameters(config, source: str) -> dict[str, float]:
     """``handle_offset``, ``wheel_kv`` and ``friction`` of a plant config, checked.
 
-    Read with ``getattr`` and :data:`DIFF_DRIVE_DEFAULTS` (the scenario schema
-    may not define them yet).
+    The scenario schema validates them for files; this repeats the check
+    for a :class:`PlantConfig` built in code (``dataclasses.replace``).
 
     Raises
     ------

@@ -130,6 +130,10 @@ class PlantConfig:
         Physics timestep [s]; the control period must be a multiple.
     contacts : bool
         Robot-robot contacts (off: the paper has no collision avoidance).
+    handle_offset, wheel_kv, friction : float
+        ``robot = "diff_drive"`` only (docs/diff_drive.md): the handle point's
+        distance ahead of the axle [m], the wheel servo gain [N m s/rad] and
+        the tyre friction coefficient [-].
     wind : {"xfrc_applied", "qfrc_applied"}
         Where the wind force goes: a world-frame force at each body's centre
         of mass (default), or the same force as generalized forces on the
@@ -146,6 +150,9 @@ class PlantConfig:
     timestep: float = 0.002
     contacts: bool = False
     wind: str = "xfrc_applied"
+    handle_offset: float = 0.08
+    wheel_kv: float = 0.0033
+    friction: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -495,7 +502,9 @@ def _from_model(m: ScenarioFile, *, source: str, default_name: str, source_bytes
         K=_readonly(d["K"]),
         observer_poles=None if poles is None else _readonly(poles),
         plant=PlantConfig(kind=plant.kind, robot=plant.robot, kv=float(plant.kv), mass=float(plant.mass),
-                          timestep=float(plant.timestep), contacts=plant.contacts, wind=plant.wind),
+                          timestep=float(plant.timestep), contacts=plant.contacts, wind=plant.wind,
+                          handle_offset=float(plant.handle_offset), wheel_kv=float(plant.wheel_kv),
+                          friction=float(plant.friction)),
         settling_tolerance=float(m.metrics.settling_tolerance),
         divergence_limit=float(m.metrics.divergence_limit),
         regression={k: float(v) for k, v in m.regression.model_dump().items() if v is not None},
@@ -588,7 +597,8 @@ def _to_file(s: Scenario) -> dict:
     data["observer"] = observer
     p = s.plant
     data["plant"] = {"kind": p.kind, "robot": p.robot, "kv": _plain(p.kv), "mass": _plain(p.mass),
-                     "timestep": _plain(p.timestep), "contacts": _plain(p.contacts), "wind": p.wind}
+                     "timestep": _plain(p.timestep), "contacts": _plain(p.contacts), "wind": p.wind,
+                     "handle_offset": _plain(p.handle_offset), "wheel_kv": _plain(p.wheel_kv), "friction": _plain(p.friction)}
     data["metrics"] = {"settling_tolerance": _plain(s.settling_tolerance), "divergence_limit": _plain(s.divergence_limit)}
     if s.recording_rate is not None:
         data["recording"] = {"rate": _plain(s.recording_rate)}

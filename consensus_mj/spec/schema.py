@@ -79,7 +79,7 @@ MAX_EDGES = MAX_AGENTS * (MAX_AGENTS - 1)
 MAX_DEPTH = 6
 MAX_ARRAY_DEPTH = 3
 PLANT_KINDS = ("ideal", "mujoco")
-ROBOT_MODELS = ("point_mass", "planar")
+ROBOT_MODELS = ("point_mass", "planar", "diff_drive")
 WIND_TARGETS = ("xfrc_applied", "qfrc_applied")
 
 BIG = 1e6  # bound on positions, offsets, amplitudes, gains, matrix entries
@@ -502,14 +502,23 @@ class Plant(_Table):
     model_config = ConfigDict(title="plant")
     kind: Literal["ideal", "mujoco"] = Field("ideal", description="'ideal' (exact model (3)) or 'mujoco'")
     robot: str = Field("point_mass", max_length=4096,
-                       description="'point_mass', 'planar' or a path to an MJCF robot file (.xml, at most 16 MiB), "
-                                   "relative to the scenario file")
+                       description="'point_mass', 'planar', 'diff_drive' (wheeled, docs/diff_drive.md) or a path to an "
+                                   "MJCF robot file (.xml, at most 16 MiB), relative to the scenario file")
     kv: Gain = Field(200.0, description="velocity-servo gain [N s/m] in (0, 1e6]")
     mass: Gain = Field(1.0, description="robot mass [kg] in (0, 1e6]")
     timestep: float = Field(0.002, gt=0.0, le=0.1, json_schema_extra={"minimum": 1e-6},
                             description="physics timestep [s] in [1e-6, 0.1]; control_period must be a multiple")
     contacts: bool = Field(False, description="robot-robot contacts")
     wind: Literal["xfrc_applied", "qfrc_applied"] = Field("xfrc_applied", description="where the wind force goes")
+    # Differential drive only (robot = "diff_drive"; ignored by the other robots).
+    handle_offset: float = Field(0.08, gt=0.0, le=1.0,
+                                 description="diff_drive: distance [m] in (0, 1] of the controlled handle point ahead "
+                                             "of the axle (default 0.08 = half the track)")
+    wheel_kv: float = Field(0.0033, gt=0.0, le=1.0,
+                            description="diff_drive: wheel velocity-servo gain [N m s/rad] in (0, 1] "
+                                        "(torque = wheel_kv (w_target - w))")
+    friction: float = Field(1.0, gt=0.0, le=5.0,
+                            description="diff_drive: tyre sliding-friction coefficient [-] in (0, 5]")
 
     @field_validator("timestep")
     @classmethod
