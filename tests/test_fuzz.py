@@ -45,6 +45,7 @@ RANGES = {
     ("duration",): (0.0, 1e6, False), ("transient",): (0.0, 2.0, True), ("controller", "gamma"): (0.0, 1e6, False),
     ("controller", "control_period"): (1e-5, 1.0, True), ("topology", "period"): (0.01, 1e6, True),
     ("plant", "kv"): (0.0, 1e6, False), ("plant", "mass"): (0.0, 1e6, False), ("plant", "timestep"): (1e-6, 0.1, True),
+    ("plant", "handle_offset"): (0.0, 1.0, False), ("plant", "wheel_kv"): (0.0, 1.0, False), ("plant", "friction"): (0.0, 5.0, False),
     ("metrics", "settling_tolerance"): (0.0, 1e9, False), ("metrics", "divergence_limit"): (0.0, 1e9, False),
     ("regression", "max_rms_after_transient"): (0.0, 1e9, False), ("regression", "max_settling_time"): (0.0, 1e9, False),
     ("recording", "rate"): (0.0, 1e5, False), ("reference", "x", "velocity"): (-BIG, BIG, True),
@@ -57,7 +58,8 @@ CONTROL = [chr(c) for c in list(range(0, 9)) + list(range(11, 32)) + [127]] + ["
 
 NUMERIC_KEYS = [
     ("duration",), ("transient",), ("controller", "gamma"), ("controller", "control_period"), ("topology", "period"),
-    ("plant", "kv"), ("plant", "mass"), ("plant", "timestep"), ("metrics", "settling_tolerance"), ("metrics", "divergence_limit"),
+    ("plant", "kv"), ("plant", "mass"), ("plant", "timestep"), ("plant", "handle_offset"), ("plant", "wheel_kv"),
+    ("plant", "friction"), ("metrics", "settling_tolerance"), ("metrics", "divergence_limit"),
     ("regression", "max_rms_after_transient"),
 ]
 POSITIVE_KEYS = [k for k in NUMERIC_KEYS if k not in (("transient",),)]

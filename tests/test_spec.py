@@ -247,7 +247,7 @@ def test_robot_model_must_be_a_small_regular_xml_file(tmp_path):
 
     with pytest.raises(ScenarioError, match=r"r.toml: plant.robot: model file 'nope.xml' does not exist \(looked in"):
         load("nope.xml")
-    with pytest.raises(ScenarioError, match=r"plant.robot: expected point_mass, planar or a path to an MJCF robot file \(.xml\)"):
+    with pytest.raises(ScenarioError, match=r"plant.robot: expected point_mass, planar, diff_drive or a path to an MJCF robot file \(.xml\)"):
         load("robot.txt")
     (tmp_path / "dir.xml").mkdir()
     with pytest.raises(ScenarioError, match=r"plant.robot: model file 'dir.xml' is not a regular file"):
@@ -295,3 +295,31 @@ def test_the_sweep_table_and_sweep_bounds_are_validated():
     refused("[plant]", '[sweep]\nseeds = "1-2"\nsteps = 3\n\n[plant]', r"sweep.steps: unknown key")
     refused("[plant]", '[sweep]\nset = {}\n\n[plant]', r"sweep.seeds: missing")
     refused("max_settling_time = 37.1", "max_failed_runs = -1", r"regression.max_failed_runs: expected an integer >= 0")
+
+
+# ------------------------------------------------- differential drive ---
+
+
+def test_a_diff_drive_scenario_loads_with_its_plant_keys():
+    s = parse('robot = "point_mass"', 'robot = "diff_drive"\nhandle_offset = 0.1\nwheel_kv = 0.02\nfriction = 0.8')
+    assert (s.plant.robot, s.plant.handle_offset, s.plant.wheel_kv, s.plant.friction) == ("diff_drive", 0.1, 0.02, 0.8)
+    defaults = parse('robot = "point_mass"', 'robot = "diff_drive"').plant
+    assert (defaults.handle_offset, defaults.wheel_kv, defaults.friction) == (0.08, 0.0033, 1.0)
+    assert PlantConfig().handle_offset == 0.08 and PlantConfig().wheel_kv == 0.0033 and PlantConfig().friction == 1.0
+    same = s.replace(duration=10.0)  # through the file format and back
+    assert same.plant == s.plant
+    bundled = load_scenario("diffdrive-team")
+    assert bundled.plant.robot == "diff_drive" and bundled.plant.kind == "mujoco"
+    assert "handle_offset" in json.dumps(scenario_json_schema())
+
+
+@pytest.mark.parametrize("new, match", [
+    ("handle_offset = 0.0", r"^t.toml: plant.handle_offset: expected a number > 0, got 0.0$"),
+    ("handle_offset = 1.5", r"^t.toml: plant.handle_offset: expected a number <= 1, got 1.5$"),
+    ("wheel_kv = -0.01", r"^t.toml: plant.wheel_kv: expected a number > 0, got -0.01$"),
+    ("wheel_kv = nan", r"^t.toml: plant.wheel_kv: expected a finite number, got nan$"),
+    ("friction = 6.0", r"^t.toml: plant.friction: expected a number <= 5, got 6.0$"),
+    ('friction = "high"', r"^t.toml: plant.friction: expected a number, got a string \('high'\)$"),
+])
+def test_diff_drive_keys_out_of_range_are_refused_in_one_line(new, match):
+    refused('robot = "point_mass"', 'robot = "diff_drive"\n' + new, match)

@@ -57,7 +57,7 @@ def sampled_loop(setup: Setup, plant: str = "ideal") -> tuple[sampled.SampledLoo
             loop = sampled.SampledLoop(plant="mujoco", kv=config.kv, mass=config.mass, dt=config.timestep, **common)
             text = f"mujoco point-mass servo kv={config.kv:g}, m={config.mass:g}, dt={config.timestep:g}"
             return loop, text
-        what = "planar robot" if config.robot == "planar" else "user MJCF robot"
+        what = {"planar": "planar robot", "diff_drive": "differential-drive robot"}.get(config.robot, "user MJCF robot")
         return sampled.SampledLoop(plant="ideal", **common), f"not covered: {what} (numbers are the ideal plant's)"
     return sampled.SampledLoop(plant="ideal", **common), "ideal"
 
