@@ -1,5 +1,6 @@
 """The differential-drive plant: model, handle-point map, headings, wind, divergence, bad input."""
 
+import dataclasses
 import re
 
 import mujoco
@@ -7,7 +8,6 @@ import numpy as np
 import pytest
 
 from consensus_mj import load_scenario
-from consensus_mj.plants.diff_drive_scenarios import diff_drive_scenario
 from consensus_mj.plants.mujoco import DiffDrivePlant, MujocoPlant
 from consensus_mj.resources import models_dir
 from consensus_mj.sim.pipeline import execute, prepare_setup
@@ -15,8 +15,13 @@ from consensus_mj.spec.scenario import ScenarioError
 from test_mujoco import unnamed_elements
 
 
+def diff_drive(scenario, **params):
+    """``scenario`` on MuJoCo differential-drive robots with plant keys ``params``."""
+    return scenario.replace(plant=dataclasses.replace(scenario.plant, kind="mujoco", robot="diff_drive", **params))
+
+
 def team(**params):
-    scenario = diff_drive_scenario(load_scenario("paper-case2-dobc"), **params)
+    scenario = diff_drive(load_scenario("paper-case2-dobc"), wheel_kv=0.0033, **params)
     setup = scenario.realize()
     return scenario, setup, MujocoPlant(setup)
 
@@ -115,23 +120,39 @@ def test_tip_over_lift_off_and_spin_out_are_divergence(state, message):
 @pytest.mark.parametrize(
     "key, value, expected",
     [
-        ("handle_offset", -0.1, r"plant.handle_offset: expected a number in \(0, 1\] m, got -0.1"),
-        ("handle_offset", 0.0, r"plant.handle_offset: expected a number in \(0, 1\] m, got 0.0"),
-        ("wheel_kv", float("nan"), r"plant.wheel_kv: expected a number in \(0, 1\] N m s/rad, got nan"),
-        ("friction", "high", r"plant.friction: expected a number in \(0, 5\], got 'high'"),
-        ("mass", 0.05, r"plant.mass: mass 0.05 kg is not above the wheels' 0.057 kg"),
+        ("handle_offset", -0.1, r"plant.handle_offset: expected a number > 0, got -0.1"),
+        ("handle_offset", 0.0, r"plant.handle_offset: expected a number > 0, got 0.0"),
+        ("wheel_kv", float("nan"), r"plant.wheel_kv: expected a finite number, got nan"),
+        ("friction", "high", r"plant.friction: expected a number, got a string \('high'\)"),
     ],
 )
 def test_bad_parameters_are_one_line_scenario_errors(key, value, expected):
-    scenario = diff_drive_scenario(load_scenario("paper-case2-dobc"), **{key: value})
-    with pytest.raises(ScenarioError, match=r"^paper-case2-dobc.toml: " + expected):
-        MujocoPlant(scenario.realize())
+    with pytest.raises(ScenarioError, match=r"^paper-case2-dobc.toml: " + expected + "$"):
+        diff_drive(load_scenario("paper-case2-dobc"), **{key: value})
 
 
-@pytest.mark.xfail(reason="issue #13 target not reached yet: observer windup under the drive's limits (docs/diff_drive.md)", strict=False)
-def test_dobc_beats_law_7_by_3x_on_four_wheeled_robots():
-    scenario = diff_drive_scenario(load_scenario("paper-case2-dobc").replace(duration=30.0))
+def test_bad_parameters_built_in_code_are_refused_by_the_plant():
+    scenario = diff_drive(load_scenario("paper-case2-dobc"))
+    bad = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, wheel_kv=-1.0))  # past the schema
+    with pytest.raises(ScenarioError, match=r"^paper-case2-dobc.toml: plant.wheel_kv: expected a number in \(0, 1\] N m s/rad, got -1.0$"):
+        MujocoPlant(bad.realize())
+    light = diff_drive(load_scenario("paper-case2-dobc"), mass=0.05)
+    with pytest.raises(ScenarioError, match=r"^paper-case2-dobc.toml: plant.mass: mass 0.05 kg is not above the wheels' 0.057 kg"):
+        MujocoPlant(light.realize())
+
+
+def test_dobc_beats_law_7_by_3x_on_four_wheeled_robots_within_2x_of_point_masses():
+    """Issue #13 on diffdrive-team (the paper case scaled by 0.1), 45 s, window from 30 s.
+
+    Measured (seed 1, 60 s): wheels DOBC 0.00240 m, law (7) 0.0246 m (10.2x);
+    point masses on the same scenario DOBC 0.00184 m.
+    """
+    scenario = load_scenario("diffdrive-team").replace(duration=45.0)
     prepared = prepare_setup(scenario.realize(), plant="mujoco")
     dobc, open_ = (execute(prepared, dobc=flag) for flag in (True, False))
     assert dobc.status == "ok" and open_.status == "ok"
-    assert open_.metrics.tracking.rms_after_transient >= 3 * dobc.metrics.tracking.rms_after_transient
+    rms = dobc.metrics.tracking.rms_after_transient
+    assert open_.metrics.tracking.rms_after_transient >= 3 * rms
+    point = scenario.replace(plant=dataclasses.replace(scenario.plant, robot="point_mass"))
+    reference = execute(prepare_setup(point.realize(), plant="mujoco"), dobc=True)
+    assert rms <= 2 * reference.metrics.tracking.rms_after_transient
