@@ -1,4 +1,4 @@
-"""Closed loop against bare MuJoCo stepping, for N = 4, 100 and 1000 robots.
+"""Closed loop against bare MuJoCo stepping, for N = 4, 100 and 1000 robots (and 4, 50 wheeled robots).
 
 For each team size the team model is built once; then, in the same process
 and interleaved, it times (a) a bare loop of ``mj_step`` on that compiled
@@ -35,8 +35,13 @@ from consensus_mj.io.recording import write_recording
 from consensus_mj.sim.pipeline import execute, make_plant, prepare
 
 # (team size, bundled scenario, simulated seconds per repeat)
-CASES = [(4, "paper-case2-dobc", 60.0), (100, "swarm-100", 20.0), (1000, "swarm-1000", 6.0)]
-TARGET_RATIO = {4: 2.0, 100: 1.3, 1000: 1.3}
+# The differential-drive cases come last (the slope below reads cases 1 and 2);
+# their bare floor is mj_step of the same wheeled team model (free joints,
+# wheel hinges, tyre contacts). Their wind is always xfrc_applied (a force at
+# the handle point needs its torque), so the qfrc column repeats the run.
+CASES = [(4, "paper-case2-dobc", 60.0), (100, "swarm-100", 20.0), (1000, "swarm-1000", 6.0),
+         (4, "diffdrive-team", 60.0), (50, "diffdrive-swarm", 12.0)]
+TARGET_RATIO = {"paper-case2-dobc": 2.0, "swarm-100": 1.3, "swarm-1000": 1.3, "diffdrive-team": 2.0, "diffdrive-swarm": 1.3}
 
 
 def bare_steps(model: mujoco.MjModel, steps: int, *, wind_bodies: int = 0) -> float:
@@ -81,11 +86,14 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=Path, default=Path(__file__).with_name("results.json"))
     parser.add_argument("--quick", action="store_true", help="2 repeats, shorter runs, no memory run")
+    parser.add_argument("--cases", nargs="+", metavar="SCENARIO", help="only these bundled scenarios of CASES")
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
 
     rows = []
     for n, name, seconds in CASES:
+        if args.cases and name not in args.cases:
+            continue
         prepared = prepare(name, duration=seconds / (4 if args.quick else 1))
         scenario, setup = prepared.scenario, prepared.setup
         qfrc = prepare(scenario.replace(plant=dataclasses.replace(scenario.plant, wind="qfrc_applied")))
@@ -119,13 +127,15 @@ def main() -> int:
                 "real_time_factor": scenario.duration / (lo + rec),
                 "recording_s": rec,
                 "recording_share_of_loop": rec / lo,
-                "target_ratio": TARGET_RATIO[n],
+                "target_ratio": TARGET_RATIO[name],
             }
         )
-        print(f"N={n:5d}: bare {rows[-1]['bare_us_per_step']:8.1f} us/step, full {rows[-1]['full_us_per_step']:8.1f} us/step", flush=True)
+        print(f"N={n:5d} {name}: bare {rows[-1]['bare_us_per_step']:8.1f} us/step, full {rows[-1]['full_us_per_step']:8.1f} us/step", flush=True)
 
-    slope = float(np.log(rows[2]["full_us_per_step"] / rows[1]["full_us_per_step"]) / np.log(10.0))
-    memory = None if args.quick else peak_memory_of_a_60s_1000_robot_run()
+    by_name = {r["scenario"]: r for r in rows}
+    slope = (float(np.log(by_name["swarm-1000"]["full_us_per_step"] / by_name["swarm-100"]["full_us_per_step"]) / np.log(10.0))
+             if "swarm-100" in by_name and "swarm-1000" in by_name else float("nan"))
+    memory = None if args.quick or args.cases else peak_memory_of_a_60s_1000_robot_run()
     summary = {
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}, mujoco {mujoco.__version__}",
         "repeats": repeats,
@@ -134,17 +144,17 @@ def main() -> int:
         "peak_memory_gib_60s_1000_robots": memory,
         "targets": {
             "ratio": all(r["ratio_full_bare"] <= r["target_ratio"] for r in rows),
-            "slope<=1.1": slope <= 1.1,
+            "slope<=1.1": None if np.isnan(slope) else slope <= 1.1,
             "recording<=10%": all(r["recording_share_of_loop"] <= 0.10 for r in rows),
             "memory<4GiB": None if memory is None else memory < 4.0,
         },
     }
 
     print()
-    print(f"{'N':>5} {'bare us/step':>13} {'full us/step':>13} {'ratio':>6} {'target':>7} {'loop only':>10} {'RTF':>7} {'record s':>9} {'record/loop':>12}")
+    print(f"{'N':>5} {'scenario':<17} {'bare us/step':>13} {'full us/step':>13} {'ratio':>6} {'target':>7} {'loop only':>10} {'RTF':>7} {'record s':>9} {'record/loop':>12}")
     for r in rows:
         print(
-            f"{r['agents']:>5} {r['bare_us_per_step']:>13.1f} {r['full_us_per_step']:>13.1f} {r['ratio_full_bare']:>6.2f} "
+            f"{r['agents']:>5} {r['scenario']:<17} {r['bare_us_per_step']:>13.1f} {r['full_us_per_step']:>13.1f} {r['ratio_full_bare']:>6.2f} "
             f"{'<= ' + format(r['target_ratio'], '.1f'):>7} {r['ratio_loop_bare']:>10.2f} {r['real_time_factor']:>7.1f} "
             f"{r['recording_s']:>9.3f} {100 * r['recording_share_of_loop']:>11.1f}%"
         )
