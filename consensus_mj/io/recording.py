@@ -63,36 +63,53 @@ LOG10_FLOOR = 1e-12  # log10 plots: values below this are drawn at -12
 
 @dataclass(frozen=True)
 class RobotShape:
-    """A robot's drawn shape, read from its MJCF template: a cylinder (the shell geom)."""
+    """A robot's drawn shape, read from its MJCF template: its shell geom, a cylinder or (wheeled) a box.
+
+    For a box, ``half_sizes`` are its half extents and ``offset`` the (x, y)
+    of its centre from the controlled point in the robot's own frame (the
+    differential-drive robot is controlled at a handle point ahead of its
+    axle); ``radius`` is then the box's half diagonal (for scaling arrows).
+    """
 
     radius: float  # m
     half_height: float  # m
-    z: float  # m, body centre above the floor
-    heading: bool  # has a yaw joint (planar robots)
+    z: float  # m, shell centre above the floor
+    heading: bool  # has a yaw joint or a free joint (planar and wheeled robots)
+    half_sizes: tuple[float, float, float] | None = None
+    offset: tuple[float, float] = (0.0, 0.0)
 
 
-def robot_shape(robot: str) -> RobotShape:
-    """Shell cylinder size and body height of a robot template (bundled name or MJCF path).
+def robot_shape(robot: str, *, handle_offset: float = 0.0) -> RobotShape:
+    """Shell size and height of a robot template (bundled name or MJCF path).
 
     Read with ElementTree (no mujoco import): the ``robot_shell`` geom's
-    ``size`` or the ``robot`` default class's geom size, the ``robot`` body's
-    ``pos``; falls back to the bundled puck (r 0.15 m, h 0.1 m) when the file
-    cannot be read.
+    ``size`` (or the ``robot`` default class's geom size) and ``pos``, the
+    ``robot`` body's ``pos``; a box shell (the wheeled robot) is drawn as a
+    box turning with the heading, ``handle_offset`` [m] ahead of its axle
+    being the controlled point. Falls back to the bundled puck
+    (r 0.15 m, h 0.1 m) when the file cannot be read.
     """
     import xml.etree.ElementTree as ET
 
     from ..resources import models_dir
 
-    path = models_dir() / f"{robot}_robot.xml" if robot in ("point_mass", "planar") else Path(robot)
+    bundled = ("point_mass", "planar", "diff_drive")
+    path = models_dir() / f"{robot}_robot.xml" if robot in bundled else Path(robot)
     try:
         root = ET.parse(path).getroot()
         body = root.find("worldbody/body[@name='robot']")
         shell = body.find("geom[@name='robot_shell']")
-        size = shell.get("size") or root.find("default/default[@class='robot']/geom").get("size")
-        radius, half = (float(v) for v in size.split()[:2])
-        z = float(body.get("pos", "0 0 0").split()[2])
-        heading = body.find(".//joint[@name='robot_yaw']") is not None
-        return RobotShape(radius, half, z, heading)
+        default = root.find("default/default[@class='robot']/geom")
+        size = [float(v) for v in (shell.get("size") or default.get("size")).split()]
+        kind = shell.get("type") or default.get("type") or "sphere"
+        body_z = float(body.get("pos", "0 0 0").split()[2])
+        shell_pos = [float(v) for v in shell.get("pos", "0 0 0").split()]
+        heading = body.find(".//joint[@name='robot_yaw']") is not None or body.find("freejoint") is not None
+        if kind == "box":
+            half = (size[0], size[1], size[2])
+            return RobotShape(float(np.hypot(half[0], half[1])), half[2], body_z + shell_pos[2], heading,
+                              half_sizes=half, offset=(shell_pos[0] - handle_offset, shell_pos[1]))
+        return RobotShape(size[0], size[1], body_z + shell_pos[2], heading)
     except (OSError, ET.ParseError, AttributeError, ValueError, IndexError):
         return RobotShape(0.15, 0.05, 0.051, False)
 
@@ -267,22 +284,37 @@ def _world(log: _Logger, setup, result, shape: RobotShape, scale: float) -> None
     labelled = n <= LABELLED_AGENTS
     log.rec.log(log.path("world"), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    # Robots: their MJCF shell cylinders, true size, at their body height.
+    # Robots: their MJCF shell, true size, at their body height (boxes turn with the heading).
     points = _xyz(result.x, axes, shape.z)  # (T, n, 3)
-    log.rec.log(
-        log.path("world/agents"),
-        rr.Cylinders3D.from_fields(
-            lengths=np.full(n, 2 * shape.half_height), radii=np.full(n, shape.radius), colors=colors,
-            fill_mode="solid", labels=[str(i + 1) for i in range(n)] if labelled else None, show_labels=labelled,
-        ),
-        static=True,
-    )
-    log.per_frame(
-        "world/agents",
-        frames,
-        lambda rows: rr.Cylinders3D.columns(centers=points[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)),
-        items=n,
-    )
+    labels = dict(labels=[str(i + 1) for i in range(n)] if labelled else None, show_labels=labelled)
+    if shape.half_sizes is not None and result.heading is not None:
+        yaw = result.heading
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        ox, oy = shape.offset
+        centers = points.copy()
+        centers[..., 0] += cos * ox - sin * oy
+        centers[..., 1] += sin * ox + cos * oy
+        quaternions = np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], axis=-1)  # xyzw
+        log.rec.log(log.path("world/agents"), rr.Boxes3D.from_fields(half_sizes=[shape.half_sizes] * n, colors=colors, fill_mode="solid", **labels), static=True)
+        log.per_frame(
+            "world/agents",
+            frames,
+            lambda rows: rr.Boxes3D.columns(centers=centers[rows].reshape(-1, 3), quaternions=quaternions[rows].reshape(-1, 4)).partition(lengths=[n] * len(rows)),
+            items=n,
+        )
+    else:
+        log.rec.log(
+            log.path("world/agents"),
+            rr.Cylinders3D.from_fields(lengths=np.full(n, 2 * shape.half_height), radii=np.full(n, shape.radius), colors=colors,
+                                       fill_mode="solid", **labels),
+            static=True,
+        )
+        log.per_frame(
+            "world/agents",
+            frames,
+            lambda rows: rr.Cylinders3D.columns(centers=points[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)),
+            items=n,
+        )
 
     # The leader: a small amber sphere on a pin above x0 (robots tracking it stay visible), its path on the floor.
     top = shape.z + shape.half_height
@@ -489,12 +521,14 @@ def _conditions_markdown(setup, result, report: dict, title: str) -> str:
 def log_run(rec: rr.RecordingStream, root: str, setup, result: RunResult, *, report: dict, title: str, video: Path | None = None) -> None:
     """Log one run under ``root`` (``""`` or ``"name/"``); ``video``: an MP4 of the run to show as ``<root>video``."""
     log = _Logger(rec, root, result.t)
-    shape = robot_shape(setup.scenario.plant.robot)
+    shape = robot_shape(setup.scenario.plant.robot, handle_offset=setup.scenario.plant.handle_offset)
     scale = wind_scale(result, shape) if len(result.t) else 1.0
     n = setup.scenario.n_agents
     notes = [
-        f"3D: robots drawn as their MJCF cylinders (r {shape.radius:g} m, h {2 * shape.half_height:g} m); "
-        f"wind arrows **{scale:g} m per m/s** of d; leader x0 = amber sphere on its path"
+        (f"3D: robots drawn as their MJCF chassis boxes ({' x '.join(f'{2 * v:g}' for v in shape.half_sizes)} m), "
+         "turning with their heading; trails, wind and errors are at the controlled handle point; "
+         if shape.half_sizes is not None else f"3D: robots drawn as their MJCF cylinders (r {shape.radius:g} m, h {2 * shape.half_height:g} m); ")
+        + f"wind arrows **{scale:g} m per m/s** of d; leader x0 = amber sphere on its path"
         + ("" if n <= LABELLED_AGENTS else f"; no labels for {n} agents"),
         f"plots: agents 1-{min(n, PLOTTED_AGENTS)} of {n} shown" + ("" if n <= PLOTTED_AGENTS else "; team rms / percentiles over all agents")
         + "; *_log10 plots show the decay",
