@@ -1,48 +1,7 @@
-"""A minimal TOML writer for the tests (dicts of tables, arrays, scalars)."""
+"""The tests write TOML with the package's own writer (``consensus_mj.spec.points.toml_dumps``)."""
 
 from __future__ import annotations
 
-import json
-import math
+from consensus_mj.spec.points import toml_dumps as dumps
 
-
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{json.dumps(k)} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(type(v))
-
-
-def _is_table_array(v) -> bool:
-    return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
-
-
-def dumps(data: dict, prefix: str = "") -> str:
-    lines, tables = [], []
-    for key, value in data.items():
-        if (isinstance(value, dict) and value) or _is_table_array(value):
-            tables.append((key, value))
-        else:
-            lines.append(f"{json.dumps(key)} = {_value(value)}")
-    out = "\n".join(lines) + ("\n" if lines else "")
-    for key, value in tables:
-        name = f"{prefix}{json.dumps(key)}"
-        if isinstance(value, dict):
-            out += f"\n[{name}]\n" + dumps(value, prefix=name + ".")
-        else:
-            for item in value:
-                out += f"\n[[{name}]]\n" + dumps(item, prefix=name + ".")
-    return out
+__all__ = ["dumps"]
