@@ -24,6 +24,24 @@ def _start(args: list[str], cwd: Path) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, env=env)
 
 
+def _wait_for_handlers(proc: subprocess.Popen, timeout: float = 30.0) -> None:
+    """Until the command has installed its SIGTERM handler (Linux: bit 15 of SigCgt in /proc/PID/status).
+
+    The guarantee starts there: before it the interpreter is still starting
+    (a fresh virtual environment can take over half a second).
+    """
+    deadline = time.monotonic() + timeout
+    status = Path(f"/proc/{proc.pid}/status")
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            caught = next(line for line in status.read_text().splitlines() if line.startswith("SigCgt:"))
+        except (OSError, StopIteration):
+            return  # not Linux: fall back to the delays alone
+        if int(caught.split()[1], 16) >> (signal.SIGTERM - 1) & 1:
+            return
+        time.sleep(0.005)
+
+
 def _verify(path: Path) -> int:
     return subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, timeout=120,
                           env={**os.environ, "RERUN_ANALYTICS": "0"}).returncode
@@ -56,11 +74,12 @@ def assert_orderly_stop(proc: subprocess.Popen, stderr: str, out: Path, sig: sig
 def test_a_signal_at_any_moment_stops_in_order(tmp_path):
     """SIGINT / SIGTERM sent during start-up, the loop and the writing of outputs."""
     phases = []
-    for i, delay in enumerate([0.6, 1.0, 1.5, 2.2, 3.0, 4.0]):  # after the interpreter's own start-up
+    for i, delay in enumerate([0.0, 0.4, 0.9, 1.6, 2.4, 3.4]):  # seconds after the handlers are installed
         sig = (signal.SIGINT, signal.SIGTERM)[i % 2]
         out = tmp_path / f"run{i}" / "out"
         out.parent.mkdir()
         proc = _start(["run", "swarm-100", "--duration", "10", "--out", str(out)], tmp_path)
+        _wait_for_handlers(proc)
         time.sleep(delay)
         proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=120)
@@ -85,7 +104,8 @@ def test_two_signals_5_ms_apart_are_one_orderly_stop(tmp_path):
 
 def test_check_stops_promptly_with_the_signal_that_came(tmp_path):
     proc = _start(["check", "swarm-1000", "paper-case2-dobc"], tmp_path)
-    time.sleep(2.5)  # swarm-1000 is in its proof or loop
+    _wait_for_handlers(proc)
+    time.sleep(2.0)  # swarm-1000 is in its proof or loop
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
