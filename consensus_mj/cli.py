@@ -382,17 +382,15 @@ def _simulate(args, signals: _Signals, argv: list[str]) -> int:
 
     from .io.provenance import provenance
     from .io.rundir import RunDirectory
-    from .sim.pipeline import compare, execute, make_plant, prepare
+    from .sim.pipeline import compare, execute, make_plant, prepare, require_observer
 
     comparing = args.command == "compare"
     with signals.interruptible():
         prepared = prepare(args.scenario, plant=args.plant, seed=args.seed, duration=args.duration,
                            allow_unproven=args.allow_unproven)
         s = prepared.scenario
-        if comparing and not s.observer:
-            from .spec.scenario import ScenarioError
-
-            raise ScenarioError(f"{s.source}: observer.enabled: compare needs the observer on (it runs with and without it)")
+        if comparing:
+            require_observer(prepared)  # before anything is written
         log.info("prepared %s: %s", s.name, prepared.proof.verdict)
         _check_render(args, prepared)
         plant = make_plant(prepared.setup, prepared.plant)  # builds (and for MuJoCo compiles) the team

@@ -298,6 +298,14 @@ def simulate(
     return execute(prepared, dobc=dobc, readable_controller=readable_controller)
 
 
+def require_observer(prepared: Prepared) -> None:
+    """A comparison needs the observer on (it runs with and without it); else a one-line ScenarioError."""
+    if not prepared.scenario.observer:
+        raise ScenarioError(
+            f"{prepared.scenario.source}: observer.enabled: compare needs the observer on (it runs with and without it)"
+        )
+
+
 def compare(
     prepared: Prepared,
     *,
@@ -312,10 +320,7 @@ def compare(
         ``"dobc"`` and (unless the first run was interrupted) ``"open"``.
     metrics : CompareMetrics
     """
-    if not prepared.scenario.observer:
-        raise ScenarioError(
-            f"{prepared.scenario.source}: observer.enabled: compare needs the observer on (it runs with and without it)"
-        )
+    require_observer(prepared)
     results: dict[str, RunResult] = {}
     for label, dobc in (("dobc", True), ("open", False)):
         results[label] = execute(
