@@ -167,3 +167,31 @@ def test_check_runs_the_sweep_bounds(tmp_path, capsys):
     assert main(["check", str(tight)]) == 1
     failing = [line for line in capsys.readouterr().out.splitlines() if "FAIL" in line]
     assert len(failing) == 1 and "max_p95_rms_after_transient" in failing[0]
+
+
+def test_a_dask_worker_killed_mid_sweep_costs_time_not_rows(tmp_path):
+    """Kill one worker process of a real LocalCluster while its batch runs: every row still arrives."""
+    distributed = pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    path = short(tmp_path, plant="mujoco", duration=30.0)  # 2 batches of 16 seeds, each ~1-2 s of MuJoCo
+    out = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        sweep = subprocess.Popen(
+            [sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-32", "--out", str(out),
+             "--scheduler", cluster.scheduler_address, "-q"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        deadline = time.monotonic() + 120
+        while not any(client.processing().values()):  # a batch is running somewhere
+            assert time.monotonic() < deadline and sweep.poll() is None, "no batch started"
+            time.sleep(0.05)
+        time.sleep(0.3)
+        busy = next(address for address, tasks in client.processing().items() if tasks)
+        pid = client.run(os.getpid, workers=[busy])[busy]
+        os.kill(pid, signal.SIGKILL)  # the nanny starts a new worker; the scheduler reschedules the batch
+        _, stderr = sweep.communicate(timeout=240)
+        assert sweep.returncode == 0, stderr
+        assert pid not in client.run(os.getpid).values()  # the batch's worker really died (and was replaced)
+    rows = rows_of(out / "runs.csv")
+    assert sorted(int(r["seed"]) for r in rows) == list(range(1, 33))
+    assert all(r["status"] == "ok" for r in rows)
