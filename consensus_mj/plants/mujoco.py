@@ -672,14 +672,30 @@ class DiffDrivePlant(MujocoPlant):
         self._d_view = self._d.reshape(n, 2)
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+        self._ex, self._ez = np.empty((n, 3)), np.empty((n, 3))
+        self._rotation_at = -1  # physics step of the cached rotation columns
 
-    def _rotation_columns(self) -> tuple[np.ndarray, ...]:
-        """(qpos rows, R[:, 0], R[:, 2]) of each chassis, from its quaternion."""
+    def _rotation_columns(self, *, fresh: bool = True) -> tuple[np.ndarray, ...]:
+        """(qpos rows, R[:, 0], R[:, 2]) of each chassis, from its quaternion.
+
+        The measurement (:meth:`positions`) and the divergence checks compute
+        them from the state as it is; ``fresh=False`` (the wheel targets and
+        the wind's lever in :meth:`advance`, which follows the measurement of
+        the same state) reuses them when no physics step was taken since.
+        """
+        if not fresh and self._rotation_at == self.physics_steps:
+            return self._rotation
         q = self._qfree.get()
         w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-        ex = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], axis=1)
-        ez = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
-        return q, ex, ez
+        ex, ez = self._ex, self._ez
+        ex[:, 0] = 1 - 2 * (y * y + z * z)
+        ex[:, 1] = 2 * (x * y + w * z)
+        ex[:, 2] = 2 * (x * z - w * y)
+        ez[:, 0] = 2 * (x * z + w * y)
+        ez[:, 1] = 2 * (y * z - w * x)
+        ez[:, 2] = 1 - 2 * (x * x + y * y)
+        self._rotation, self._rotation_at = (q, ex, ez), self.physics_steps
+        return self._rotation
 
     def positions(self) -> np.ndarray:
         """Handle points (n, 2): ``p + R (l, 0, h)``, the site ``agent_<i>_handle`` computed from qpos.
@@ -700,7 +716,7 @@ class DiffDrivePlant(MujocoPlant):
 
     def wheel_targets(self, u: np.ndarray) -> np.ndarray:
         """Wheel-speed targets (n, 2) = (left, right) [rad/s] for handle velocities ``u`` (n, 2)."""
-        _, ex, _ = self._rotation_columns()
+        _, ex, _ = self._rotation_columns(fresh=False)
         norm = np.hypot(ex[:, 0], ex[:, 1])
         c, s = ex[:, 0] / norm, ex[:, 1] / norm  # heading in the floor plane
         v = c * u[:, 0] + s * u[:, 1]
@@ -721,7 +737,7 @@ class DiffDrivePlant(MujocoPlant):
         self._ctrl.set(self.wheel_targets(u))
         # Wind wrench at the centre of mass of a force f at the handle point:
         # torque = lever x f, lever = R (handle - com) (held for the period).
-        _, ex, ez = self._rotation_columns()
+        _, ex, ez = self._rotation_columns(fresh=False)
         lever = self.wind_lever[0] * ex + self.wind_lever[2] * ez
         forces = self.wind_forces()  # (S, n, 2), world frame, f_z = 0
         wrench = self._wrenches
