@@ -194,7 +194,12 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     finally:
-        signals.restore()
+        # In-process callers (argv given: tests, scripts) get their handlers
+        # back. The command keeps ours to its last instruction: a signal
+        # after the work is done and written is then absorbed, instead of
+        # killing the interpreter on its way out with the work complete.
+        if argv is not None:
+            signals.restore()
 
 
 def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
