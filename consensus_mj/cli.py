@@ -194,12 +194,15 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     finally:
-        # In-process callers (argv given: tests, scripts) get their handlers
-        # back. The command keeps ours to its last instruction: a signal
-        # after the work is done and written is then absorbed, instead of
-        # killing the interpreter on its way out with the work complete.
         if argv is not None:
-            signals.restore()
+            signals.restore()  # in-process callers (tests, scripts) get their handlers back
+        else:
+            # The command: the work is done and written. The interpreter's
+            # finalization resets signal handlers to the default and can take
+            # a second (extension modules, threads); a signal then would kill
+            # the process (exit -15) with complete outputs. Block them instead:
+            # pending at exit, they are dropped and the exit code stands.
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
