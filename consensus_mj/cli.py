@@ -198,11 +198,13 @@ def main(argv: list[str] | None = None) -> int:
             signals.restore()  # in-process callers (tests, scripts) get their handlers back
         else:
             # The command: the work is done and written. The interpreter's
-            # finalization resets signal handlers to the default and can take
-            # a second (extension modules, threads); a signal then would kill
-            # the process (exit -15) with complete outputs. Block them instead:
-            # pending at exit, they are dropped and the exit code stands.
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+            # finalization resets Python-level handlers to the default and can
+            # take a second (extension modules, threads); a signal then would
+            # kill the process (exit -15) with complete outputs. Ignore them
+            # instead (finalization leaves SIG_IGN alone; blocking would not
+            # do, other threads would still take the signal): the exit code stands.
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
 
 
 def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
