@@ -22,6 +22,7 @@ __all__ = [
     "ARRAY_KEYS",
     "RUN_STATUSES",
     "dobc_improvement",
+    "rms_ratio",
     "to_json",
 ]
 
@@ -112,12 +113,16 @@ class RunMetrics:
         return to_json(self)
 
 
+def rms_ratio(rms_open: float | None, rms_dobc: float | None) -> float | None:
+    """``rms_open / rms_dobc``: the DOBC improvement (None when undefined)."""
+    if not rms_dobc or rms_open is None:
+        return None
+    return rms_open / rms_dobc
+
+
 def dobc_improvement(on: RunMetrics, off: RunMetrics) -> float | None:
     """rms tracking error without the observer over rms with it (None if undefined)."""
-    rms_on, rms_off = on.tracking.rms_after_transient, off.tracking.rms_after_transient
-    if not rms_on or rms_off is None:
-        return None
-    return rms_off / rms_on
+    return rms_ratio(off.tracking.rms_after_transient, on.tracking.rms_after_transient)
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,8 @@ from ..spec.scenario import Scenario, ScenarioError
 from ..spec.setup import Setup, physics_substeps, realize
 from .loop import DivergenceGuard, Interrupted, run_loop
 from .metrics import MetricsAccumulator
-from .pipeline import Prepared, execute, make_plant
-from .proof import gate, prove
+from .pipeline import execute, make_plant, prepare_setup
+from .results import rms_ratio
 
 __all__ = [
     "METRICS", "SweepPoint", "structure_key", "make_batches", "run_batch", "execute_packed",
@@ -207,8 +207,7 @@ def _row(status: str, tracking, disturbance, wall: float) -> dict:
 
 
 def _single(s: Scenario, plant: str, *, dobc: bool, should_stop) -> dict:
-    setup = realize(s)
-    prepared = Prepared(scenario=s, setup=setup, proof=prove(setup), plant=plant, allow_unproven=True)
+    prepared = prepare_setup(realize(s), plant=plant, allow_unproven=True)  # every point was gated by check_points
     result = execute(prepared, dobc=dobc and s.observer, should_stop=should_stop)
     if result.status == "interrupted":
         raise Interrupted(result.interrupted_by or "SIGINT")
@@ -237,8 +236,7 @@ def run_batch(batch: list[tuple[int, Scenario]], plant: str, compare: bool = Fal
     if compare:
         open_rows = _run_points(scenarios, plant, dobc=False, should_stop=should_stop)
         for row, off in zip(rows, open_rows):
-            on_rms, off_rms = row["rms_after_transient"], off["rms_after_transient"]
-            row["dobc_improvement"] = off_rms / on_rms if on_rms and off_rms is not None and off["status"] == "ok" else None
+            row["dobc_improvement"] = rms_ratio(off["rms_after_transient"], row["rms_after_transient"]) if off["status"] == "ok" else None
             row["wall_time_s"] += off["wall_time_s"]
     return list(zip(indices, rows))
 
@@ -246,11 +244,7 @@ def run_batch(batch: list[tuple[int, Scenario]], plant: str, compare: bool = Fal
 def check_points(points: list[SweepPoint], plant: str, *, allow_unproven: bool) -> None:
     """Realize, prove and gate every point (eigenvalues cached per distinct graph); raise on the first refused one."""
     for point in points:
-        s = point.scenario
-        if plant == "mujoco":
-            physics_substeps(s)
-        setup = realize(s)
-        gate(prove(setup), allow_unproven=allow_unproven)
+        prepare_setup(realize(point.scenario), plant=plant, allow_unproven=allow_unproven)
 
 
 # ----------------------------------------------------------- executors ---
