@@ -450,6 +450,12 @@ def _compare_plots(rec: rr.RecordingStream, setup, runs: list[tuple[str, str, Ru
     log.series("compare/error_log10", _log10(rms), colors=colors, labels=[f"log10 team rms |x - x0|: {k}" for k in labels], widths=[2.0, 2.0])
 
 
+def _coverage(report: dict) -> str:
+    """A warning when the sampled-data numbers do not model this robot (e.g. planar, wheeled, user MJCF)."""
+    plant = (report.get("sampled_data") or {}).get("plant", "")
+    return f"; **{plant}**" if plant.startswith("not covered") else ""
+
+
 def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[str] = ()) -> str:
     s = setup.scenario
     metrics = result.metrics
@@ -472,7 +478,7 @@ def _summary_markdown(setup, result, report: dict, title: str, *, notes: list[st
         f"| settling time ({tr.settling_tolerance:g} m) | {fmt(tr.settling_time, '.2f')} s |",
         f"| rms d - d_hat after {metrics.transient_s:g} s | {fmt(dist.rms_estimation_error_after_transient)} m/s |",
         "",
-        f"**Verdict:** {report['verdict'].split(' [', 1)[0]} (details: Conditions)",
+        f"**Verdict:** {report['verdict'].split(' [', 1)[0]}{_coverage(report)} (details: Conditions)",
         "",
         *[f"- {note}" for note in notes],
     ]
