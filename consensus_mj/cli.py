@@ -418,7 +418,7 @@ def _simulate(args, signals: _Signals, argv: list[str]) -> int:
         if comparing:
             offsets = {"dobc": 0, "open": steps}
             tick = None if bar is None else (lambda label, done: bar.update(offsets[label] + done - bar.n))
-            results, combined = compare(prepared, progress=tick, should_stop=signals.pending)
+            results, combined = compare(prepared, plant=plant, progress=tick, should_stop=signals.pending)
             combined = replace(combined, provenance=info)
         else:
             tick = None if bar is None else (lambda done: bar.update(done - bar.n))

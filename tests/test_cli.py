@@ -1,7 +1,6 @@
 """The command line: outputs, analysis, and one-line refusals of bad input."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """The sampled-data law and observer against independent computations."""
 
 import numpy as np
-import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 

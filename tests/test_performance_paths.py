@@ -20,7 +20,7 @@ def test_compiled_controllers_equal_the_reference(implementation, name, dobc, in
     params = dict(graphs=setup.graphs, reference=setup.reference, exosystem=scenario.exosystem, K=scenario.K,
                   gamma=scenario.gamma, control_period=scenario.control_period, observer=dobc, intersample=intersample)
     reference, fast = DOBCController(**params), implementation(**params)
-    n, A, steps = scenario.n_agents, scenario.n_axes, 1200  # 12 s: two switches in the paper scenarios
+    steps = 1200  # 12 s: two switches in the paper scenarios
     x = setup.initial_positions.copy()
     reference.reset(x, steps)
     fast.reset(x, steps)

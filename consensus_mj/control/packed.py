@@ -80,10 +80,6 @@ class PackedDOBC:
         part = z[..., self.rows[name], :]
         return part.reshape(part.shape[:-3] + (self.B * self.n, part.shape[-1]))
 
-    def select_block(self, z: np.ndarray, name: str, b: int) -> np.ndarray:
-        """``name`` of block ``b`` of output blocks ``(..., B, R, A)`` -> ``(..., n, A)`` (a view, as a single run's)."""
-        return z[..., b, self.rows[name], :]
-
     def update(self, k: int, x: np.ndarray, mode: int) -> np.ndarray:
         """Sample ``k`` with positions ``x`` (B n, A); every block in topology mode ``mode``."""
         Y = self._buffers[self._current]

@@ -770,7 +770,6 @@ def add_videos(recording: Path, videos: dict[str, Path]) -> None:
     video views, rebuilt from the run directory's metrics.json and
     trajectories (axes, team size, scene bounds). Written atomically.
     """
-    import json
     import subprocess
     import sys
     import tempfile
@@ -778,6 +777,7 @@ def add_videos(recording: Path, videos: dict[str, Path]) -> None:
     from rerun.chunk import RrdReader
 
     from .outputs import OutputError
+    from .runread import load_run_dir
 
     recording = Path(recording)
     run_dir = recording.parent
@@ -786,15 +786,15 @@ def add_videos(recording: Path, videos: dict[str, Path]) -> None:
     if not entries:
         raise OutputError(f"{recording}: holds no recording")
     entry = entries[0]
-    metrics = json.loads((run_dir / "metrics.json").read_text())
-    runs = metrics.get("runs", {"": metrics})
-    names = {"": "DOBC" if metrics.get("dobc") else "law (7), no observer", "dobc": "DOBC (26) + observer (21)", "open": "law (7), no observer"}
-    first = next(iter(runs.values()))
+    stored = load_run_dir(run_dir)  # checked: one line for a corrupt or foreign directory
+    names = {"": "DOBC" if stored[0].metrics["dobc"] else "law (7), no observer", "dobc": "DOBC (26) + observer (21)",
+             "open": "law (7), no observer"}
+    runs = {run.label: run for run in stored}
+    first = stored[0].metrics
     axes = tuple(first["axes"])
     low, high = None, None
-    for label in runs:
-        with np.load(run_dir / (f"trajectory_{label}.npz" if label else "trajectory.npz")) as data:
-            x, x_ref = data["x"], data["x_ref"]
+    for run in stored:
+        x, x_ref = run.arrays["x"], run.arrays["x_ref"]
         points = _xyz(np.concatenate([x.reshape(-1, x.shape[-1]), x_ref]), axes, 0.0)[:, :2]
         lo, hi = np.percentile(points, 1, axis=0), np.percentile(points, 99, axis=0)
         lo, hi = np.minimum(lo, _xyz(x_ref, axes, 0)[:, :2].min(axis=0)), np.maximum(hi, _xyz(x_ref, axes, 0)[:, :2].max(axis=0))

@@ -83,7 +83,7 @@ def _arrays(path: Path, metrics: dict) -> dict[str, np.ndarray]:
         raise OutputError(f"{path}: cannot read trajectory (no such file)") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as error:
         raise OutputError(f"{path}: cannot read trajectory ({' '.join(str(error).split())[:200]})") from None
-    t, x = arrays["t"], arrays["x"]
+    t = arrays["t"]
     n, A = metrics["agents"], len(metrics["axes"])
     T = t.shape[0] if t.ndim == 1 else -1
     if T < 1:

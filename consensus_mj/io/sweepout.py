@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .outputs import OutputError, write_json, write_text
+from .outputs import OutputError, write_text
 
 __all__ = ["value_text", "columns", "write_runs_csv", "read_runs_csv", "summary", "STATS"]
 
@@ -104,5 +104,3 @@ def summary(rows: list[dict], keys: tuple[str, ...], metrics: list[str]) -> dict
     return out
 
 
-def write_summary(path: Path, data: dict) -> None:
-    write_json(Path(path), data)

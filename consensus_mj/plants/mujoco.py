@@ -82,6 +82,16 @@ def _rgba(rgb: np.ndarray, alpha: float = 1.0) -> str:
     return f"{r:.3f} {g:.3f} {b:.3f} {alpha:g}"
 
 
+def compile_model(xml: str) -> "mujoco.MjModel":
+    """Compile MJCF text (ValueError when MuJoCo refuses it).
+
+    MuJoCo writes MUJOCO_LOG.TXT into the working directory when it refuses a
+    model: compile in a scratch directory instead, so nothing is left behind.
+    """
+    with tempfile.TemporaryDirectory(prefix="consensus-mj-compile-") as scratch, contextlib.chdir(scratch):
+        return mujoco.MjModel.from_xml_string(xml)
+
+
 def load_robot_template(robot: str) -> ET.Element:
     """Parse and check a robot template (bundled name or MJCF path).
 
@@ -399,10 +409,7 @@ class MujocoPlant:
                 leader_position=leader,
                 frame=frame,
             )
-            # MuJoCo writes MUJOCO_LOG.TXT into the working directory when it
-            # refuses a model: compile in a scratch directory instead.
-            with tempfile.TemporaryDirectory(prefix="consensus-mj-compile-") as scratch, contextlib.chdir(scratch):
-                self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+            self.model = compile_model(self.model_xml)
         except ValueError as error:  # a bad template, or MuJoCo refusing the model
             raise ScenarioError(f"{s.source}: plant.robot: {' '.join(str(error).split())}") from None
         self.data = mujoco.MjData(self.model)
@@ -435,7 +442,6 @@ class MujocoPlant:
             self._wind_out = _regular_view(self.data.xfrc_applied.reshape(-1), body_rows)
         else:  # the same force on the slide joints: qfrc = J^T f, J = the joint axes
             self._wind_out = _regular_view(self.data.qfrc_applied, self.qvel_index)
-        self.wind_target = config.wind
 
         # Constant, contiguous factors of the hot path: forces = gain_T @ xi^T.
         rows, hold = _substep_mean_rows(self.exosystem, self.dt, substeps)
@@ -529,8 +535,6 @@ class MujocoPlant:
         if new.size == 0:
             return None
         self._warnings = np.array(counts, dtype=np.int64)
-        if new.size == 0:
-            return None
         names = [mujoco.mjtWarning(int(i)).name for i in new]
         return f"MuJoCo warning {', '.join(names)} at t = {self.data.time:.4f} s"
 
@@ -604,7 +608,7 @@ class DiffDrivePlant(MujocoPlant):
                 robot=DIFF_DRIVE, positions=origin, kv=config.kv, mass=config.mass, timestep=config.timestep,
                 contacts=config.contacts, leader_position=path[0], frame=frame, **params,
             )
-            self.model = mujoco.MjModel.from_xml_string(self.model_xml)
+            self.model = compile_model(self.model_xml)
         except ValueError as error:
             key = "mass" if "mass" in str(error) else "robot"
             raise ScenarioError(f"{s.source}: plant.{key}: {' '.join(str(error).split())}") from None
@@ -651,7 +655,6 @@ class DiffDrivePlant(MujocoPlant):
         self.physics_steps = 0
         self._warnings = np.array(self.data.warning.number, dtype=np.int64)
         self._positions = np.empty((self.n_agents, 2))
-        self._events: list[str] = []
 
     def reset(self, positions: np.ndarray, xi0: np.ndarray) -> None:
         """At rest, heading +x, handle points at ``positions`` (n, 2); exosystem states ``xi0`` (n, 2, m)."""
@@ -709,10 +712,9 @@ class DiffDrivePlant(MujocoPlant):
         return self._positions
 
     def headings(self) -> np.ndarray:
-        """Chassis yaw [rad], shape (n,)."""
-        q = self._qfree.get()
-        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
-        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        """Chassis yaw [rad], shape (n,): the direction of its x axis (the measurement's rotation)."""
+        _, ex, _ = self._rotation_columns(fresh=False)
+        return np.arctan2(ex[:, 1], ex[:, 0])
 
     def wheel_targets(self, u: np.ndarray) -> np.ndarray:
         """Wheel-speed targets (n, 2) = (left, right) [rad/s] for handle velocities ``u`` (n, 2)."""

@@ -30,7 +30,7 @@ from .results import CompareMetrics, RunMetrics, RunResult, dobc_improvement
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Prepared", "prepare", "prepare_setup", "apply_overrides", "make_plant", "execute", "simulate", "compare"]
+__all__ = ["Prepared", "prepare", "prepare_setup", "controller_parameters", "apply_overrides", "make_plant", "execute", "simulate", "compare"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,16 @@ def prepare(
     return Prepared(scenario=scenario, setup=setup, proof=proof, plant=kind, allow_unproven=allow_unproven, overrides=overrides)
 
 
+def controller_parameters(setup: Setup, *, dobc: bool = True) -> dict:
+    """Keyword arguments of the controllers (:func:`~consensus_mj.control.dobc.make_controller`) for a set-up.
+
+    ``dobc=False`` turns the observer off (law (7)); it is on only if the scenario has it on.
+    """
+    s = setup.scenario
+    return dict(graphs=setup.graphs, reference=setup.reference, exosystem=s.exosystem, K=s.K, gamma=s.gamma,
+                control_period=s.control_period, observer=dobc and s.observer, intersample=s.intersample)
+
+
 def prepare_setup(setup: Setup, *, plant: str = "ideal", allow_unproven: bool = False) -> Prepared:
     """A :class:`Prepared` from an already realized set-up (tests, sweeps), proven and gated."""
     if plant == "mujoco":
@@ -177,17 +187,7 @@ def execute(
     setup, s = prepared.setup, prepared.scenario
     plant = plant if plant is not None else make_plant(setup, prepared.plant)
     observer = dobc and s.observer
-    controller = make_controller(
-        readable=readable_controller,
-        graphs=setup.graphs,
-        reference=setup.reference,
-        exosystem=s.exosystem,
-        K=s.K,
-        gamma=s.gamma,
-        control_period=s.control_period,
-        observer=observer,
-        intersample=s.intersample,
-    )
+    controller = make_controller(readable=readable_controller, **controller_parameters(setup, dobc=dobc))
     n_steps = s.n_control_steps()
     x_ref, _ = reference_samples(setup.reference, s.control_period, n_steps)
     modes = setup.modes()
@@ -309,6 +309,7 @@ def require_observer(prepared: Prepared) -> None:
 def compare(
     prepared: Prepared,
     *,
+    plant: Plant | None = None,
     progress: Callable[[str, int], None] | None = None,
     should_stop: Callable[[], str | None] | None = None,
 ) -> tuple[dict[str, RunResult], CompareMetrics]:
@@ -322,10 +323,12 @@ def compare(
     """
     require_observer(prepared)
     results: dict[str, RunResult] = {}
+    plant = plant if plant is not None else make_plant(prepared.setup, prepared.plant)  # reset by each run
     for label, dobc in (("dobc", True), ("open", False)):
         results[label] = execute(
             prepared,
             dobc=dobc,
+            plant=plant,
             progress=None if progress is None else (lambda done, label=label: progress(label, done)),
             should_stop=should_stop,
         )

@@ -132,7 +132,7 @@ def prove(setup: Setup, *, plant: str = "ideal", full: bool = True) -> Proof:
     switching = {
         "cqlf_continuous": None if single or not full else sampled.cqlf_continuous(s.gamma, Ls),
         "cqlf_sampled": None if single or not full else sampled.cqlf_sampled(loop, Ls),
-        "dwell_time_s": _finite(dwell) if dwell is None or math.isfinite(dwell) else None,
+        "dwell_time_s": _finite(dwell),
         "min_dwell_in_run_s": min(segments.samples) * h if not single else None,
     }
     if single:

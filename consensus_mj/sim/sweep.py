@@ -28,18 +28,17 @@ import math
 import multiprocessing
 import os
 import signal
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.dobc import reference_samples
+from ..control.dobc import SampledDOBC, reference_samples
 from ..spec.scenario import Scenario, ScenarioError
 from ..spec.setup import Setup, physics_substeps, realize
 from .loop import DivergenceGuard, Interrupted, run_loop
 from .metrics import MetricsAccumulator
-from .pipeline import execute, make_plant, prepare_setup
+from .pipeline import controller_parameters, execute, make_plant, prepare_setup
 from .results import rms_ratio
 
 __all__ = [
@@ -49,7 +48,7 @@ __all__ = [
 
 METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error")
 AGENTS_PER_BATCH = 256  # MuJoCo steps fastest per agent around 100-300 bodies per model
-PACK_MAX_AGENTS = 16  # teams up to this size are packed (their single-run maps are dense)
+PACK_MAX_AGENTS = SampledDOBC.DENSE_MAX_AGENTS  # teams up to this size are packed (their single-run maps are dense)
 
 
 @dataclass(frozen=True)
@@ -65,7 +64,8 @@ class SweepPoint:
 def structure_key(s: Scenario, plant: str) -> tuple:
     """What runs must share to be packed into one simulation."""
     p = s.plant
-    physics = (p.robot, p.kv, p.mass, p.timestep, p.contacts, p.wind) if plant == "mujoco" else ()
+    # Every plant key (robot, servo, wheels, friction, ...): one packed model holds one robot kind.
+    physics = tuple(getattr(p, f.name) for f in dataclasses.fields(p) if f.name != "kind") if plant == "mujoco" else ()
     return (
         plant, physics, s.n_agents, s.axes, s.control_period, s.duration, s.W.tobytes(), s.W.shape, s.C.tobytes(),
         s.switch_period, s.switch_times, s.switch_sequence, len(s.graphs) or (s.generated.modes if s.generated else 0),
@@ -87,7 +87,7 @@ def make_batches(points: list[SweepPoint], plant: str, *, workers: int, agents_p
     batches = []
     for group in groups.values():
         n = group[0].scenario.n_agents
-        if n > PACK_MAX_AGENTS or (n > 1 and group[0].scenario.plant.contacts and plant == "mujoco"):
+        if n > PACK_MAX_AGENTS or (group[0].scenario.plant.contacts and plant == "mujoco"):  # copies must not collide
             batches.extend([p] for p in group)
             continue
         size = max(1, min(agents_per_batch // n, math.ceil(len(group) / max(1, workers))))
@@ -165,12 +165,7 @@ def execute_packed(scenarios: list[Scenario], plant: str, *, dobc: bool = True,
     n, B = s0.n_agents, len(setups)
     if plant == "mujoco":
         physics_substeps(s0)
-    controller = PackedDOBC([
-        dict(graphs=su.graphs, reference=su.reference, exosystem=su.scenario.exosystem, K=su.scenario.K,
-             gamma=su.scenario.gamma, control_period=su.scenario.control_period, observer=dobc and su.scenario.observer,
-             intersample=su.scenario.intersample)
-        for su in setups
-    ])
+    controller = PackedDOBC([controller_parameters(su, dobc=dobc) for su in setups])
     packed = _pack_setup(setups)
     plant_ = make_plant(packed, plant)
     n_steps = s0.n_control_steps()

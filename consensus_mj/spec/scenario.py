@@ -88,25 +88,6 @@ class Uniform:
     high: float
 
 
-def _value_or_uniform(reader: _Reader, name: str, default: float) -> float | Uniform:
-    if name not in reader.table:
-        return float(default)
-    value = reader.table[name]
-    if isinstance(value, dict):
-        return _uniform(reader, reader.key(name), value)
-    return _number(reader, reader.key(name), value)
-
-
-def _uniform(reader: _Reader, key: str, value: dict) -> Uniform:
-    inner = _Reader(reader.source, value, key, ("uniform",))
-    if "uniform" not in value:
-        reader.fail(key, "expected a number or a table { uniform = [low, high] }")
-    bounds = inner.array("uniform", ndim=1)
-    if bounds.shape != (2,) or not bounds[0] <= bounds[1]:
-        reader.fail(inner.key("uniform"), f"expected [low, high] with low <= high, got {value['uniform']}")
-    return Uniform(float(bounds[0]), float(bounds[1]))
-
-
 # ------------------------------------------------------------ dataclasses ---
 
 
