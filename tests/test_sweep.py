@@ -195,3 +195,15 @@ def test_a_dask_worker_killed_mid_sweep_costs_time_not_rows(tmp_path):
     rows = rows_of(out / "runs.csv")
     assert sorted(int(r["seed"]) for r in rows) == list(range(1, 33))
     assert all(r["status"] == "ok" for r in rows)
+
+
+def test_points_that_differ_in_any_plant_key_are_never_packed_together():
+    """A packed model holds one robot: a wheel_kv (or friction, handle_offset) sweep must not share point 0's physics."""
+    import dataclasses
+
+    base = load_scenario("diffdrive-team")
+    for key, value in (("wheel_kv", 0.002), ("friction", 0.6), ("handle_offset", 0.04), ("kv", 50.0)):
+        other = base.replace(plant=dataclasses.replace(base.plant, **{key: value}))
+        assert sw.structure_key(other, "mujoco") != sw.structure_key(base, "mujoco"), key
+        points = [sw.SweepPoint(index=i, values=(i,), seed=1, scenario=s) for i, s in enumerate((base, other))]
+        assert all(len(batch) == 1 for batch in sw.make_batches(points, "mujoco", workers=1)), key
