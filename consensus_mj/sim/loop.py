@@ -121,8 +121,11 @@ class DivergenceGuard:
         (samples to keep, event) or None
             A finite error beyond the limit keeps that sample; a non-finite one does not.
         """
-        error = x - self.x_ref[first : first + len(x), None, :]
-        worst = np.max(np.abs(error), axis=(1, 2))
+        return self.first_cut(x - self.x_ref[first : first + len(x), None, :], first)
+
+    def first_cut(self, error: np.ndarray, first: int) -> tuple[int, Event] | None:
+        """The first of samples ``first, first + 1, ...`` whose tracking errors ``error`` (k, ...) go wrong."""
+        worst = np.max(np.abs(error.reshape(len(error), -1)), axis=1)
         bad = np.flatnonzero(~(worst <= self.limit))  # NaN compares False: caught too
         if bad.size == 0:
             return None

@@ -120,20 +120,7 @@ class PackedGuard(DivergenceGuard):
 
     def check(self, x: np.ndarray, first: int):
         k, B = len(x), self.x_ref.shape[1]
-        error = x.reshape(k, B, self.n, -1) - self.x_ref[first : first + k, :, None, :]
-        return self._check_error(error.reshape(k, -1), first)
-
-    def _check_error(self, error: np.ndarray, first: int):
-        from .events import Event, EventKind
-
-        worst = np.max(np.abs(error), axis=1)
-        bad = np.flatnonzero(~(worst <= self.limit))
-        if bad.size == 0:
-            return None
-        at = first + int(bad[0])
-        if np.isfinite(worst[bad[0]]):
-            return at + 1, Event(float(self.t[at]), EventKind.DIVERGED, f"diverged: tracking error {worst[bad[0]]:.3g} m")
-        return at, Event(float(self.t[at]), EventKind.DIVERGED, "diverged: non-finite position")
+        return self.first_cut(x.reshape(k, B, self.n, -1) - self.x_ref[first : first + k, :, None, :], first)
 
 
 def _pack_setup(setups: list[Setup]) -> Setup:
