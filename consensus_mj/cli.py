@@ -237,7 +237,12 @@ def _dispatch(args, signals: _Signals, argv: list[str]) -> int:
         return EXIT_BAD_INPUT
     except Interrupted as stop:
         _error(f"interrupted by {stop.signal_name}; nothing written")
-        return EXIT_SIGNAL.get(stop.signal_name, 130)
+        return _signal_exit(stop.signal_name)
+
+
+def _signal_exit(name: str | None) -> int:
+    """The exit code that names a signal (130 SIGINT, 143 SIGTERM)."""
+    return EXIT_SIGNAL.get(name, 130)
 
 
 def _error(message: str) -> None:
@@ -529,10 +534,10 @@ def _write_metrics(rundir, results: dict, combined) -> tuple[list[str], str | No
 
 def _exit_status(results: list, signals: _Signals, failure: str | None) -> int:
     if signals.pending():
-        return EXIT_SIGNAL.get(signals.pending(), 130)
+        return _signal_exit(signals.pending())
     for result in results:
         if result.status == "interrupted":
-            return EXIT_SIGNAL.get(result.interrupted_by, 130)
+            return _signal_exit(result.interrupted_by)
     if failure is not None:
         _error(failure)
         return EXIT_ERROR
@@ -722,7 +727,7 @@ def _check(args, signals: _Signals) -> int:
             bar.close()
     if signals.pending():
         _error(f"check interrupted by {signals.pending()} after {len({r.scenario for r in rows})} of {len(scenarios)} scenarios")
-        return EXIT_SIGNAL.get(signals.pending(), 130)
+        return _signal_exit(signals.pending())
     print(format_rows(rows))
     if args.junit is not None:
         write_junit(args.junit, rows)
@@ -754,12 +759,12 @@ def _sweep_parser(sub, common) -> None:
 
 def _sweep(args, signals: _Signals, argv: list[str]) -> int:
     """sweep: validate every point (interruptible), run batches (signals polled), rows rewritten atomically."""
-    import fcntl
     import os
     import time
 
     from .io.outputs import OutputError, write_bytes, write_json
     from .io.provenance import provenance
+    from .io.rundir import lock_directory
     from .io.sweepout import columns, read_runs_csv, summary, value_text, write_runs_csv
     from .sim.sweep import METRICS, check_points, make_points, sweep_rows
     from .spec.points import plan_points
@@ -781,16 +786,7 @@ def _sweep(args, signals: _Signals, argv: list[str]) -> int:
     csv_path = target / "runs.csv"
     if csv_path.exists() and not args.resume:
         raise OutputError(f"{target}: a sweep is there already (pass --resume to finish it, or --out DIR)")
-    try:
-        target.mkdir(parents=True, exist_ok=True)
-        lock = os.open(target / ".sweep.lock", os.O_RDWR | os.O_CREAT, 0o666)
-    except OSError as error:
-        raise OutputError(f"{target}: cannot create output directory ({error.strerror or error})") from None
-    try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(lock)
-        raise OutputError(f"{target}: another sweep is writing this directory") from None
+    lock = lock_directory(target, target / ".sweep.lock", writer="sweep")
 
     def key_of(values, seed) -> tuple:
         return tuple(value_text(v) for v in values) + (str(seed),)
@@ -853,7 +849,7 @@ def _sweep(args, signals: _Signals, argv: list[str]) -> int:
         os.close(lock)
     if stopped:
         _error(f"sweep interrupted by {stopped}: {len(rows)} of {len(points)} rows written to {csv_path} (finish with --resume)")
-        return EXIT_SIGNAL.get(stopped, 130)
+        return _signal_exit(stopped)
     overall = data["overall"]
     rms = overall["metrics"]["rms_after_transient"]
     _say(args, f"  {len(todo)} runs in {elapsed:.1f} s; {overall['failed']} not ok; rms after transient "

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from .outputs import OutputError
 
-__all__ = ["RunDirectory"]
+__all__ = ["RunDirectory", "lock_directory"]
 
 
 def _pid_alive(pid: int) -> bool:
@@ -30,6 +30,30 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def lock_directory(target: Path, lock: Path, *, writer: str) -> int:
+    """Create ``lock``'s directory and hold an exclusive ``flock`` on it; returns the descriptor.
+
+    Raises
+    ------
+    OutputError
+        Another ``writer`` holds it ("another run is writing this directory"),
+        or the directory or lock file cannot be made: one line naming ``target``.
+    """
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as error:
+        raise OutputError(f"{target}: cannot create output directory ({error.strerror or error})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as error:
+        os.close(fd)
+        if error.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            raise OutputError(f"{target}: another {writer} is writing this directory (lock {lock})") from None
+        raise OutputError(f"{target}: cannot lock output directory ({error.strerror or error})") from None
+    return fd
 
 
 class RunDirectory:
@@ -65,19 +89,7 @@ class RunDirectory:
         if target.exists() and not self.force:
             raise OutputError(f"{target}: output directory exists (pass --force to replace it, or --out DIR)")
         parent = target.parent
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            self._lock_fd = os.open(parent / f".{target.name}.lock", os.O_RDWR | os.O_CREAT, 0o666)
-        except OSError as error:
-            raise OutputError(f"{target}: cannot create output directory ({error.strerror or error})") from None
-        try:
-            fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as error:
-            os.close(self._lock_fd)
-            self._lock_fd = None
-            if error.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
-                raise OutputError(f"{target}: another run is writing this directory (lock {parent / ('.' + target.name + '.lock')})") from None
-            raise OutputError(f"{target}: cannot lock output directory ({error.strerror or error})") from None
+        self._lock_fd = lock_directory(target, parent / f".{target.name}.lock", writer="run")
         self._remove_stale()
         self.path = parent / f".{target.name}.partial-{os.getpid()}"
         try:
