@@ -244,3 +244,46 @@ def test_a_bad_user_robot_is_one_line_and_leaves_no_file(tmp_path, monkeypatch, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "s.toml: plant.robot: " in err and expected in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.xml", "s.toml"]  # no MUJOCO_LOG.TXT, no output
+
+
+# ------------------------------------------------------------- hold paths ---
+
+HOLD_CASES = [
+    ("paper-case2-dobc", {}),  # the wind varies over each hold: loop or rollout
+    ("paper-case2-dobc", {"plant.wind": "qfrc_applied"}),
+    ("paper-case1", {"plant.kind": "mujoco"}),  # no wind: "auto" takes one mj_step(nstep=S) per hold
+    ("planar-team", {}),
+    ("diffdrive-team", {}),
+]
+
+
+@pytest.mark.parametrize("name, values", HOLD_CASES)
+def test_every_hold_path_gives_the_bits_of_the_python_loop(name, values, monkeypatch):
+    """One mj_step(nstep=S) call (steady forcing) and mujoco.rollout (one call per hold) step exactly what the loop steps."""
+    prepared = prepare(load_scenario(name).with_values({"duration": 1.5, "transient": 0.75, **values}))
+    runs = {}
+    for path in ("loop", "auto", "rollout"):
+        monkeypatch.setattr(MujocoPlant, "hold_path", path)
+        runs[path] = execute(prepared)
+    assert runs["loop"].status == "ok"
+    for path in ("auto", "rollout"):
+        for key in ("x", "v", "u", "d", "d_hat"):
+            np.testing.assert_array_equal(getattr(runs[path], key), getattr(runs["loop"], key), err_msg=f"{path}: {key}")
+        assert runs[path].metrics.tracking == runs["loop"].metrics.tracking
+    plant = make_plant(prepared)
+    assert plant._steady == (name == "paper-case1")  # the case that takes MuJoCo's own loop under "auto"
+
+
+@pytest.mark.parametrize("path", ["loop", "auto", "rollout"])
+def test_a_solver_warning_is_reported_on_every_hold_path(path, monkeypatch):
+    """rollout clears MuJoCo's warning counters when it starts a hold: the plant sums them, so none is lost."""
+    monkeypatch.setattr(MujocoPlant, "hold_path", path)
+    plant = make_plant(prepare(apply_overrides(load_scenario("paper-case2-dobc"), duration=1.0)))
+    plant.reset()
+    plant.advance(np.full((1, 4, 2), np.nan))  # a bad command: MuJoCo warns (and zeroes it)
+    plant.advance(np.zeros((1, 4, 2)))  # a later hold: rollout starts it with cleared counters
+    warning = plant.warning()
+    assert warning is not None and "mjWARN_BADCTRL" in warning, warning
+    assert plant.warning() is None  # reported once
+    plant.reset()
+    assert plant.warning() is None

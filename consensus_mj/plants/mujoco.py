@@ -19,6 +19,13 @@ disturbance (docs/theory.md, section 4). The force is applied through
 ``data.xfrc_applied`` (world frame, at the body's centre of mass) at every
 physics substep, equal to ``kv`` times the exact mean of ``d`` over that
 substep (closed form from the exosystem), so the wind impulse is exact.
+
+A hold is computed before it is stepped: the commands, then every substep's
+force (``(S, n, A)``, from the exosystem's state at the sample), then the
+``S`` physics steps with nothing computed in between (``MujocoPlant._hold``:
+one ``mj_step(nstep=S)`` call when the forcing is the same at every substep,
+a loop of ``mj_step`` otherwise, or ``mujoco.rollout``; the same bits
+whichever, see ``MujocoPlant.hold_path``).
 """
 
 from __future__ import annotations
@@ -370,6 +377,105 @@ class _regular_view:
             self.array[self.index] = values
 
 
+class _HoldStepper:
+    """The physics substeps of one hold in one call of MuJoCo's ``rollout``: Python runs once per control step.
+
+    Everything a hold needs is known when it starts: the commands (held) and
+    the applied force of every substep (the exosystem is linear, so the
+    wind's exact substep means follow from its state at the start of the
+    hold: :func:`_substep_mean_rows`). They are written into one control
+    array of ``S`` rows (``mjSTATE_CTRL`` and ``mjSTATE_XFRC_APPLIED``, or
+    ``mjSTATE_QFRC_APPLIED``), and ``mujoco.rollout`` calls ``mj_step`` ``S``
+    times in C on this plant's own ``MjData``, setting each row's inputs
+    before its substep (``mj_setState``): the same calls, on the same data,
+    in the same order as a Python loop of ``mj_step``, so the same bits
+    (``tests/test_mujoco.py`` holds the two paths equal bit for bit).
+
+    What rollout does besides: it starts a call from the full physics state
+    and warm start it is given (read here from the data just before, so the
+    same), clears the data's warning counters and stops stepping a hold at a
+    warning (the counts are summed here: :meth:`warning_counts`), zeroes the
+    applied-force field outside the control spec (never written by these
+    plants) and puts mocap bodies back at their model positions (the leader
+    marker, which the loop never moves).
+
+    Parameters
+    ----------
+    model, data : the plant's
+    substeps : int
+        Physics steps per hold ``S``.
+    applied : {"xfrc", "qfrc"}
+        Which applied-force field the plant writes.
+    index : ndarray of int, shape (n, k)
+        Where each agent's ``k`` force components go in that field (flat).
+    """
+
+    def __init__(self, model, data, *, substeps: int, applied: str, index: np.ndarray) -> None:
+        from mujoco import rollout
+
+        S = mujoco.mjtState
+        self.model, self.data, self.substeps = model, data, int(substeps)
+        field = S.mjSTATE_XFRC_APPLIED if applied == "xfrc" else S.mjSTATE_QFRC_APPLIED
+        self.spec = int(S.mjSTATE_CTRL | field)
+        self._full = int(S.mjSTATE_FULLPHYSICS)
+        nu, ncontrol = model.nu, mujoco.mj_stateSize(model, self.spec)
+        self.control = np.zeros((1, self.substeps, ncontrol))
+        self._ctrl = self.control[0, :, :nu]  # (S, nu): the held commands, repeated
+        rows = self.control[0, :, nu:]  # (S, 6 nbody) or (S, nv)
+        index = np.asarray(index)
+        self.applied = _substep_view(rows, index)  # (S, n, k)
+        self._state0 = np.empty((1, mujoco.mj_stateSize(model, self._full)))
+        self._warm = np.empty((1, model.nv))
+        self._rollout = rollout.Rollout(nthread=0)  # on the calling thread: a sweep's parallelism is its processes
+        # Live views of the data (made once: each attribute access builds a new array object).
+        self._data_ctrl, self._data_warm, self._data_warnings = data.ctrl, data.qacc_warmstart, data.warning.number
+        self._models, self._datas = [model], [data]
+        self._warnings = np.zeros(len(self._data_warnings), dtype=np.int64)
+
+    def reset(self) -> None:
+        self.control[...] = 0.0
+        self._warnings[...] = 0
+
+    def hold(self) -> None:
+        """Step the ``S`` substeps with the forces written into :attr:`applied` and the data's current ``ctrl``."""
+        self._ctrl[...] = self._data_ctrl
+        mujoco.mj_getState(self.model, self.data, self._state0[0], self._full)
+        self._warm[0] = self._data_warm
+        self._rollout.rollout(self._models, self._datas, self._state0, self.control, control_spec=self.spec,
+                              skip_checks=True, nstep=self.substeps, initial_warmstart=self._warm, state=None,
+                              sensordata=None)
+        if self._data_warnings.any():  # rollout cleared the counters when it started: keep their sum
+            self._warnings += self._data_warnings
+
+    def warning_counts(self) -> np.ndarray:
+        """MuJoCo's warning counters summed over the holds since :meth:`reset` (they only grow)."""
+        return self._warnings
+
+
+def _substep_view(rows: np.ndarray, index: np.ndarray):
+    """``rows[:, index]`` (S, n, k) as a writable strided view when ``index`` is regular, else a setter."""
+    flat = _regular_view(rows[0], index)
+    if flat.view is not None:
+        item = rows.itemsize
+        start = int(index[0, 0])
+        n, k = index.shape
+        row = int(index[1, 0] - index[0, 0]) if n > 1 else 1
+        col = int(index[0, 1] - index[0, 0]) if k > 1 else 1
+        return np.lib.stride_tricks.as_strided(rows[:, start:], shape=(rows.shape[0], n, k),
+                                               strides=(rows.strides[0], row * item, col * item), writeable=True)
+    return _IndexedRows(rows, index)
+
+
+class _IndexedRows:
+    """``rows[:, index] = values`` for an irregular ``index`` (a user robot whose bodies are not evenly spaced)."""
+
+    def __init__(self, rows: np.ndarray, index: np.ndarray) -> None:
+        self.rows, self.index = rows, index
+
+    def __setitem__(self, key, values) -> None:
+        self.rows[:, self.index] = values
+
+
 def _substep_mean_rows(exosystem, dt: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
     """Rows giving the exact mean of d over each substep of a hold, and expm(W h).
 
@@ -440,6 +546,7 @@ class MujocoPlant:
         rows, hold = _substep_mean_rows(self.exosystem, self.dt, self.substeps)
         self._wind_gain_T = np.ascontiguousarray(self.kv * rows)  # (S, m)
         self._hold_T = np.ascontiguousarray(hold.T)  # expm(W h)^T
+        self._constant_rows = bool(np.all(self._wind_gain_T == self._wind_gain_T[:1]))  # W = 0: d constant
         self.physics_steps = 0
         self.reset()
 
@@ -465,8 +572,10 @@ class MujocoPlant:
         if wind == WindTarget.XFRC:
             body_rows = np.repeat(self.body_ids[:, None] * 6, A, axis=1) + np.array(self.axis_columns)[None, :]
             self._wind_out = _regular_view(self.data.xfrc_applied.reshape(-1), body_rows)
+            self._stepper = _HoldStepper(m, self.data, substeps=self.substeps, applied="xfrc", index=body_rows)
         else:  # the same force on the slide joints: qfrc = J^T f, J = the joint axes
             self._wind_out = _regular_view(self.data.qfrc_applied, self.qvel_index)
+            self._stepper = _HoldStepper(m, self.data, substeps=self.substeps, applied="qfrc", index=self.qvel_index)
 
     @property
     def batch_shape(self) -> tuple[int, int, int]:
@@ -483,12 +592,13 @@ class MujocoPlant:
         n, A, S = self.n_agents, self.n_axes, self.substeps
         self._xi = np.array(self.teams.xi0, dtype=float).reshape(-1, self.exosystem.order)
         self._xi_next = np.empty_like(self._xi)
+        self._steady = self._steady_forcing()  # decided once: a zero exosystem state stays exactly zero
         self._forces = np.empty((S, n * A))
-        self._force_views = [self._forces[j].reshape(n, A) for j in range(S)]
         self._d = np.empty(n * A)
         self._d_view = self._d.reshape(n, A)
         self.physics_steps = 0
-        self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+        self._stepper.reset()
+        self._warnings = np.array(self._warning_counts(), dtype=np.int64)
 
     def positions(self) -> np.ndarray:
         """Robot positions, shape (B, n, A): a view of ``qpos``, valid until the next step."""
@@ -513,25 +623,60 @@ class MujocoPlant:
         np.matmul(self._wind_gain_T, self._xi.T, out=self._forces)
         return self._forces.reshape(self.substeps, self.n_agents, self.n_axes)
 
+    # How a hold's S physics steps are taken; every path gives the same bits (tests/test_mujoco.py):
+    # "auto" makes one mj_step(nstep=S) call when the forcing is the same over every substep (no wind, or a
+    # constant one) and otherwise loops over mj_step in Python, which measured cheaper here than rollout's
+    # per-call and per-substep copies (benchmarks/README.md); "loop" always loops; "rollout" always hands
+    # the hold to mujoco.rollout (_HoldStepper: Python runs once per hold).
+    hold_path: str = "auto"
+
     def advance(self, u: np.ndarray) -> None:
-        """Hold the velocity commands ``u`` (B, n, A) for one control period."""
-        model, data, step = self.model, self.data, mujoco.mj_step
+        """Hold the velocity commands ``u`` (B, n, A) for one control period.
+
+        The hold's substep forces are computed once, before it starts
+        (:meth:`wind_forces`, shape (S, n, A)), and the ``S`` physics steps
+        run without Python in between (:class:`_HoldStepper`).
+        """
         self._ctrl.set(u.reshape(self.n_agents, self.n_axes))
         if self.planar:
             self._steer()
-        self.wind_forces()  # fills the views in self._force_views
-        view = self._wind_out.view
-        if view is not None:
-            for force in self._force_views:
-                view[...] = force
-                step(model, data)
-        else:
-            for force in self._force_views:
-                self._wind_out.set(force)
-                step(model, data)
+        self._hold(self.wind_forces())
+        self._advance_exosystem()
+
+    def _hold(self, forces: np.ndarray) -> None:
+        """The hold's ``S`` physics steps with ``forces`` (S, n, k) on the wind's field, the commands as set.
+
+        ``forces`` are every substep's, computed before the hold starts (the
+        exosystem is linear; a wind evaluated at the sampled positions is
+        known then too): whichever path steps them, no force is computed
+        between two physics steps.
+        """
+        if self.hold_path == "rollout":
+            self._stepper.applied[...] = forces
+            self._stepper.hold()
+            return
+        model, data, step, out = self.model, self.data, mujoco.mj_step, self._wind_out
+        if self.hold_path == "auto" and self._steady:  # every substep's force is this one: MuJoCo loops
+            out.set(forces[0])
+            step(model, data, self.substeps)
+            return
+        for force in forces:
+            out.set(force)
+            step(model, data)
+
+    def _steady_forcing(self) -> bool:
+        """Every substep of every hold has the same force: no wind (its state is 0 and stays 0) or a constant one."""
+        return self._constant_rows or not self._xi.any()
+
+    def _advance_exosystem(self) -> None:
+        """The wind's state to the next sample: ``xi_{k+1} = expm(W h) xi_k``."""
         np.matmul(self._xi, self._hold_T, out=self._xi_next)
         self._xi, self._xi_next = self._xi_next, self._xi
         self.physics_steps += self.substeps
+
+    def _warning_counts(self) -> np.ndarray:
+        """MuJoCo's warning counters since the last reset (summed over the rollout calls, which clear them)."""
+        return self._stepper.warning_counts() if self.hold_path == "rollout" else self.data.warning.number
 
     def _steer(self) -> None:
         """Point each planar robot's yaw target along its commanded velocity."""
@@ -550,7 +695,7 @@ class MujocoPlant:
         A warning such as mjWARN_BADQACC makes MuJoCo reset the state, so
         samples taken since the previous call are not trustworthy.
         """
-        counts = self.data.warning.number  # one vectorized read of every counter
+        counts = self._warning_counts()  # one vectorized read of every counter
         if not counts.any():  # counters start at 0 after reset and only grow
             return None
         new = np.flatnonzero(counts > self._warnings)
@@ -637,7 +782,10 @@ class DiffDrivePlant(MujocoPlant):
         self._qfree = _regular_view(self.data.qpos, self.qpos_index)
         self._vfree = _regular_view(self.data.qvel, self.qvel_index)
         self._ctrl = _regular_view(self.data.ctrl, self.ctrl_index)
-        self._wrench = _regular_view(self.data.xfrc_applied.reshape(-1), self.body_ids[:, None] * 6 + np.arange(6)[None, :])
+        wrench_index = self.body_ids[:, None] * 6 + np.arange(6)[None, :]
+        self._wrench = _regular_view(self.data.xfrc_applied.reshape(-1), wrench_index)
+        self._wind_out = self._wrench  # what MujocoPlant._hold writes
+        self._stepper = _HoldStepper(m, self.data, substeps=self.substeps, applied="xfrc", index=wrench_index)
 
         # Geometry from the compiled model (agent 1; every agent is a copy).
         tyre = name(G_, "agent_1_tyre_left")
@@ -656,6 +804,7 @@ class DiffDrivePlant(MujocoPlant):
         rows, hold = _substep_mean_rows(self.exosystem, self.dt, self.substeps)
         self._wind_gain_T = np.ascontiguousarray(self.wind_damping * rows)
         self._hold_T = np.ascontiguousarray(hold.T)
+        self._constant_rows = bool(np.all(self._wind_gain_T == self._wind_gain_T[:1]))
         self._positions = np.empty((self.n_agents, 2))
 
     def reset(self) -> None:
@@ -672,12 +821,14 @@ class DiffDrivePlant(MujocoPlant):
         n, S = self.n_agents, self.substeps
         self._xi = np.array(self.teams.xi0, dtype=float).reshape(-1, self.exosystem.order)
         self._xi_next = np.empty_like(self._xi)
+        self._steady = self._steady_forcing()  # decided once: a zero exosystem state stays exactly zero
         self._forces = np.empty((S, n * 2))
         self._wrenches = np.zeros((S, n, 6))
         self._d = np.empty(n * 2)
         self._d_view = self._d.reshape(n, 2)
         self.physics_steps = 0
-        self._warnings = np.array(self.data.warning.number, dtype=np.int64)
+        self._stepper.reset()
+        self._warnings = np.array(self._warning_counts(), dtype=np.int64)
         self._ex, self._ez = np.empty((n, 3)), np.empty((n, 3))
         self._rotation_at = -1  # physics step of the cached rotation columns
 
@@ -738,7 +889,6 @@ class DiffDrivePlant(MujocoPlant):
 
     def advance(self, u: np.ndarray) -> None:
         """Hold the handle-velocity commands ``u`` (n, 2) for one control period."""
-        model, data, step = self.model, self.data, mujoco.mj_step
         self._ctrl.set(self.wheel_targets(np.asarray(u).reshape(self.n_agents, 2)))
         # Wind wrench at the centre of mass of a force f at the handle point:
         # torque = lever x f, lever = R (handle - com) (held for the period).
@@ -750,16 +900,8 @@ class DiffDrivePlant(MujocoPlant):
         wrench[..., 3] = -lever[:, 2] * forces[..., 1]
         wrench[..., 4] = lever[:, 2] * forces[..., 0]
         wrench[..., 5] = lever[:, 0] * forces[..., 1] - lever[:, 1] * forces[..., 0]
-        view = self._wrench.view
-        for j in range(self.substeps):
-            if view is not None:
-                view[...] = wrench[j]
-            else:
-                self._wrench.set(wrench[j])
-            step(model, data)
-        np.matmul(self._xi, self._hold_T, out=self._xi_next)
-        self._xi, self._xi_next = self._xi_next, self._xi
-        self.physics_steps += self.substeps
+        self._hold(wrench)
+        self._advance_exosystem()
 
     def wind_forces(self) -> np.ndarray:
         """Forces of the coming hold's substeps, shape (S, n, 2) [N], applied at the handle points."""
