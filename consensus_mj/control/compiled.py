@@ -114,7 +114,11 @@ class DenseController:
             raise ValueError(f"dense maps are for teams of at most {DENSE_MAX_AGENTS} agents, got {self.n}")
         n, q = self.n, self.q
         self.B, self.A = len(loops), references[0].n_axes
-        self._maps = [np.ascontiguousarray(np.stack([cached_team_map(p, mode) for p in loops]))
+        # One map per team and mode, or one map per mode broadcast over the batch when every team runs the same
+        # loop (a sweep's seeds): the same products, bit for bit, from 1/B of the memory.
+        shared = all(p is loops[0] for p in loops)
+        self._maps = [cached_team_map(loops[0], mode)[None] if shared
+                      else np.ascontiguousarray(np.stack([cached_team_map(p, mode) for p in loops]))
                       for mode in range(len(loops[0].graphs))]
         x0, exo = zip(*(_samples(p, r) for p, r in zip(loops, references)))
         # Rows of Y after the state and y: x0 (1), e (E): (K + 1, B, 1 + E, A).
@@ -122,16 +126,15 @@ class DenseController:
         self.x_ref = np.ascontiguousarray(np.stack(x0, axis=1))  # (K + 1, B, A)
         self.rows_in = n * q + 2 * n + 1 + self.E
         self._out_rows = n * q + 3 * n
-        self._moved_rows = slice(n * q, n * q + n)  # y - o
-        self._y_rows = slice(n * q + n, n * q + 2 * n)
-        self._input_rows = slice(n * q + 2 * n, self.rows_in)
-        self._shift = np.stack([law.shift for law in laws])[:, None, :, None]  # (B, 1, q, 1)
+        self._shift = np.stack([law.shift for law in (laws[:1] if shared else laws)])[:, None, :, None]  # (B or 1, 1, q, 1)
         self._offset = np.zeros((self.B, n, self.A))
-        self.rows = {"u": slice(n * q, n * q + n), "v": slice(n * q + n, n * q + 2 * n), "d_hat": slice(n * q + 2 * n, n * q + 3 * n)}
+        # Output blocks are Z's rows u, v, dhat (the state rows stay in the buffer: the loop never reads them).
+        self.rows = {"u": slice(0, n), "v": slice(n, 2 * n), "d_hat": slice(2 * n, 3 * n)}
         self._init = np.stack([law.init for law in laws])  # (B, q)
         # Two buffers alternate as Y and Z: Z's state rows are where the next Y needs them, so nothing is copied.
         self._buffers = [np.zeros((self.B, max(self.rows_in, self._out_rows), self.A)) for _ in range(2)]
-        self._u_views = [buf[:, self.rows["u"]] for buf in self._buffers]
+        self._views = [_BufferViews(buf, n=n, q=q, rows_in=self.rows_in, out_rows=self._out_rows) for buf in self._buffers]
+        self._shifted = np.empty(self._views[0].state.shape)  # shift (y - o) of the re-centring
         self._current = 0
 
     @property
@@ -140,12 +143,12 @@ class DenseController:
 
     @property
     def output_shape(self) -> tuple[int, int, int]:
-        return (self.B, self._out_rows, self.A)
+        return (self.B, 3 * self.n, self.A)
 
     @property
     def u(self) -> np.ndarray:
         """Commands ``u_k`` (B, n, A) of the last update (a view, valid until the next update)."""
-        return self._u_views[self._current]
+        return self._views[self._current].u
 
     def reset(self, y0: np.ndarray) -> None:
         """Zero estimates: ``s_{-1} = init * y_0`` for positions ``y0`` (B, n, A)."""
@@ -156,12 +159,12 @@ class DenseController:
         self.state = self._init[:, None, None, :] * np.asarray(y0, dtype=float).reshape(self.B, self.n, self.A)[..., None]
 
     def select(self, blocks: np.ndarray, name: str) -> np.ndarray:
-        """``name`` of output blocks ``(..., B, R, A)`` -> ``(..., B, n, A)``."""
+        """``name`` of output blocks ``(..., B, 3 n, A)`` -> ``(..., B, n, A)``."""
         return blocks[..., self.rows[name], :]
 
     def _state_rows(self) -> np.ndarray:
         """The relative state in the current buffer, as a (B, n, q, A) view."""
-        return self._buffers[self._current][:, : self.n * self.q].reshape(self.B, self.n, self.q, self.A)
+        return self._views[self._current].state
 
     @property
     def state(self) -> np.ndarray:
@@ -175,19 +178,35 @@ class DenseController:
         self._state_rows()[...] = value - self._shift * self._offset[:, :, None, :]
 
     def update(self, k: int, y: np.ndarray, mode: int) -> np.ndarray:
-        """Sample ``k``: positions ``y`` (B, n, A); returns ``Z`` (B, R, A), a view valid until the next call."""
-        Y = self._buffers[self._current][:, : self.rows_in]
+        """Sample ``k``: positions ``y`` (B, n, A); returns Z's outputs (B, 3 n, A), a view valid until the next call."""
+        Y = self._views[self._current]
         self._current ^= 1
-        Z = self._buffers[self._current][:, : self._out_rows]
-        moved = Y[:, self._moved_rows]
-        np.subtract(y, self._offset, out=moved)
-        Y[:, self._y_rows] = y
-        Y[:, self._input_rows] = self._inputs[k]
-        np.matmul(self._maps[mode], Y, out=Z)
+        Z = self._views[self._current]
+        np.subtract(y, self._offset, out=Y.moved)
+        Y.y[...] = y
+        Y.inputs[...] = self._inputs[k]
+        np.matmul(self._maps[mode], Y.Y, out=Z.Z)
         # Re-centre on the new sample: the state moves by shift (y - o), o becomes y.
-        self._state_rows()[...] -= self._shift * moved[:, :, None, :]
+        np.multiply(self._shift, Y.moved4, out=self._shifted)
+        np.subtract(Z.state, self._shifted, out=Z.state)
         self._offset[...] = y
-        return Z
+        return Z.outputs
+
+
+class _BufferViews:
+    """The views of one of :class:`DenseController`'s two buffers, made once (each slice costs a call per step)."""
+
+    def __init__(self, buf: np.ndarray, *, n: int, q: int, rows_in: int, out_rows: int) -> None:
+        B, _, A = buf.shape
+        self.Y, self.Z = buf[:, :rows_in], buf[:, :out_rows]
+        self.moved = buf[:, n * q : n * q + n]  # y - o (as Y)
+        self.moved4 = self.moved[:, :, None, :]
+        self.y = buf[:, n * q + n : n * q + 2 * n]  # y (as Y)
+        self.inputs = buf[:, n * q + 2 * n : rows_in]  # x0, e (as Y)
+        self.state = buf[:, : n * q]
+        self.state.shape = (B, n, q, A)  # in place: raises rather than copy (it must be a view of the buffer)
+        self.outputs = buf[:, n * q : n * q + 3 * n]  # u, v, dhat (as Z)
+        self.u = buf[:, n * q : n * q + n]
 
 
 class StructuredController:
