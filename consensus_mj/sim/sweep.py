@@ -695,6 +695,10 @@ class ProcessExecutor:
         return _windowed(lambda task: self.pool.submit(_run_in_worker, task), tasks,
                          self.slots * (1 + QUEUED_PER_SLOT), wait, self.should_stop, result)
 
+    def worker_pids(self) -> list[int]:
+        """The worker processes started so far (every slot's once started: they persist for the sweep)."""
+        return sorted(self.pool._processes or {})  # concurrent.futures keeps them by pid
+
     def cancel(self) -> None:
         self._stop.set()
         self.pool.shutdown(wait=True, cancel_futures=True)
