@@ -17,7 +17,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import resource
@@ -61,13 +60,13 @@ def bare_steps(model: mujoco.MjModel, steps: int, *, wind_bodies: int = 0) -> fl
 
 def full_run(prepared, out: Path) -> tuple[float, float, int]:
     """(loop seconds, recording seconds, physics steps) of one closed-loop run through the pipeline."""
-    plant = make_plant(prepared.setup, "mujoco")  # builds and compiles the team (not timed)
+    plant = make_plant(prepared)  # builds and compiles the team (not timed)
     result = execute(prepared, plant=plant)
     if result.status != "ok":
         raise RuntimeError(f"benchmark run ended {result.status}: {result.events[-1].text}")
     out.mkdir(parents=True)
     started = time.perf_counter()
-    write_recording(out / "recording.rrd", prepared, [("", "DOBC", result)])
+    write_recording(out / "recording.rrd", prepared, [("", "DOBC", result, prepared.certificate)])
     return result.metrics.wall_time_s, time.perf_counter() - started, result.metrics.physics_steps
 
 
@@ -95,9 +94,9 @@ def main() -> int:
         if args.cases and name not in args.cases:
             continue
         prepared = prepare(name, duration=seconds / (4 if args.quick else 1))
-        scenario, setup = prepared.scenario, prepared.setup
-        qfrc = prepare(scenario.replace(plant=dataclasses.replace(scenario.plant, wind="qfrc_applied")))
-        model = make_plant(setup, "mujoco").model  # built once; every run compiles the same MJCF
+        scenario = prepared.scenario
+        qfrc = prepare(scenario.with_values({"plant.wind": "qfrc_applied"}))
+        model = make_plant(prepared).model  # built once; every run compiles the same MJCF
         bare, bare_wind, loop, record, loop_q, steps = [], [], [], [], [], 0
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(repeats):

@@ -212,7 +212,8 @@ class _BufferViews:
 class StructuredController:
     """One team of any size: the per-agent map applied to all agents and axes at once (module docstring).
 
-    Output blocks are ``(1, n A, q + 3)`` with columns ``[s (q), u, v, dhat]``.
+    Output blocks are ``(1, n A, 3)`` with columns ``[u, v, dhat]`` (a view of the outputs ``[s (q), u, v,
+    dhat]`` without the state columns, which the loop never reads).
     """
 
     def __init__(self, loops: Sequence[CompiledLoop], references: Sequence[Reference]) -> None:
@@ -238,9 +239,14 @@ class StructuredController:
         self._c_in = self._in[:, self.q + 1].reshape(n, self.A)
         self._e_in = self._in[:, self.q + 2 :].reshape(n, self.A, self.E)
         self._u_out = self._out[:, self.q].reshape(1, n, self.A)
-        self.columns = {"u": self.q, "v": self.q + 1, "d_hat": self.q + 2}
+        self._block = self._out[None, :, self.q :]  # (1, n A, 3): u, v, dhat
+        self.columns = {"u": 0, "v": 1, "d_hat": 2}
         self._shift = np.asarray(law.shift)[None, :]  # (1, q)
         self._offset = np.zeros(n * self.A)
+        self._shifted = np.empty((n * self.A, self.q))  # the re-centring's shift (y - o), into a buffer made once
+        self._pinned = np.empty((n, self.A))  # b x0(t_k)
+        self._state_out, self._state_in = self._out[:, : self.q], self._in[:, : self.q]
+        self._moved_in = self._in[:, self.q : self.q + 1]
 
     @property
     def batch_shape(self) -> tuple[int, int, int]:
@@ -248,7 +254,7 @@ class StructuredController:
 
     @property
     def output_shape(self) -> tuple[int, int, int]:
-        return (1,) + self._out.shape
+        return (1, self._out.shape[0], 3)
 
     @property
     def u(self) -> np.ndarray:
@@ -275,18 +281,20 @@ class StructuredController:
         self._out[:, : self.q] = value - self._offset[:, None] * self._shift
 
     def select(self, blocks: np.ndarray, name: str) -> np.ndarray:
-        """``name`` of output blocks ``(..., 1, n A, q + 3)`` -> ``(..., 1, n, A)``."""
+        """``name`` of output blocks ``(..., 1, n A, 3)`` -> ``(..., 1, n, A)``."""
         column = blocks[..., self.columns[name]]
         return column.reshape(column.shape[:-1] + (self.n, self.A))
 
     def update(self, k: int, y: np.ndarray, mode: int) -> np.ndarray:
         """Sample ``k``: positions ``y`` (1, n, A); returns the output block (a view, valid until the next call)."""
         y = np.asarray(y).reshape(self.n, self.A)
-        self._in[:, : self.q] = self._out[:, : self.q]
+        self._state_in[...] = self._state_out
         np.subtract(y, self._offset.reshape(self.n, self.A), out=self._y_in)  # relative to the last sample
-        np.subtract(self._pinning[mode] * self._x0[k], self._laplacians[mode] @ y, out=self._c_in)
+        np.multiply(self._pinning[mode], self._x0[k], out=self._pinned)
+        np.subtract(self._pinned, self._laplacians[mode] @ y, out=self._c_in)
         self._e_in[...] = self._exo[k]
         np.matmul(self._in, self._M_T, out=self._out)
-        self._out[:, : self.q] -= self._in[:, self.q : self.q + 1] * self._shift  # re-centre: o becomes y
+        np.multiply(self._moved_in, self._shift, out=self._shifted)  # re-centre: o becomes y
+        np.subtract(self._state_out, self._shifted, out=self._state_out)
         self._offset[...] = y.reshape(-1)
-        return self._out[None]
+        return self._block
