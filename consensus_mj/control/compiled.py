@@ -44,8 +44,8 @@ DENSE_LAPLACIAN_MAX = 256
 def _samples(loop: CompiledLoop, reference: Reference) -> tuple[np.ndarray, np.ndarray]:
     """``x0(t_k)`` (K + 1, A) and the law's exogenous inputs ``e_k`` (K + 1, E, A) of a run."""
     n_steps = len(loop.modes) - 1
-    t = np.arange(n_steps + 1) * loop.h
-    return reference.position(t), exogenous_signals(loop.law, reference, n_steps)
+    x0 = reference.sampled(loop.h, n_steps + 2)[0][: n_steps + 1]  # the exogenous inputs' samples, shared
+    return x0, exogenous_signals(loop.law, reference, n_steps)
 
 
 def team_map(law: CompiledLaw, graph) -> np.ndarray:
@@ -120,10 +120,11 @@ class DenseController:
         self._maps = [cached_team_map(loops[0], mode)[None] if shared
                       else np.ascontiguousarray(np.stack([cached_team_map(p, mode) for p in loops]))
                       for mode in range(len(loops[0].graphs))]
-        x0, exo = zip(*(_samples(p, r) for p, r in zip(loops, references)))
-        # Rows of Y after the state and y: x0 (1), e (E): (K + 1, B, 1 + E, A).
-        self._inputs = np.ascontiguousarray(np.concatenate([np.stack(x0, axis=1)[:, :, None, :], np.stack(exo, axis=1)], axis=2))
-        self.x_ref = np.ascontiguousarray(np.stack(x0, axis=1))  # (K + 1, B, A)
+        # Rows of Y after the state and y: x0 (1), e (E): (K + 1, B, 1 + E, A), written team by team (no stacked copies).
+        self._inputs = np.empty((len(loops[0].modes), self.B, 1 + self.E, self.A))
+        for b, (p, r) in enumerate(zip(loops, references)):
+            self._inputs[:, b, 0], self._inputs[:, b, 1:] = _samples(p, r)
+        self.x_ref = self._inputs[:, :, 0]  # (K + 1, B, A)
         self.rows_in = n * q + 2 * n + 1 + self.E
         self._out_rows = n * q + 3 * n
         self._shift = np.stack([law.shift for law in (laws[:1] if shared else laws)])[:, None, :, None]  # (B or 1, 1, q, 1)

@@ -292,9 +292,8 @@ def exogenous_signals(law: CompiledLaw, reference, n_steps: int) -> np.ndarray:
     ``rho_k = (x0(t_{k+1}) - x0(t_k)) / h - v0(t_k)``.
     """
     h = law.h
-    t = np.arange(n_steps + 2) * h
-    x0 = reference.position(t)
-    v0 = reference.velocity_at(t[:-1])
+    x0, v0 = reference.sampled(h, n_steps + 2)  # at t_k = k h, k <= K + 1
+    v0 = v0[:-1]
     signals = {
         "dv0": np.vstack([np.zeros((1, v0.shape[1])), np.diff(v0, axis=0)]),
         "rho": np.diff(x0, axis=0) / h - v0,

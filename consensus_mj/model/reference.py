@@ -11,7 +11,7 @@ and 2, zero phase.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,6 +36,7 @@ class Reference:
     amplitude: np.ndarray
     frequency: np.ndarray
     phase: np.ndarray
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for attr in ("offset", "velocity", "amplitude", "frequency", "phase"):
@@ -64,6 +65,25 @@ class Reference:
         t = np.asarray(t, dtype=float)
         sines = (self.amplitude * np.sin(self._angle(t))).sum(axis=-1)
         return self.offset + self.velocity * t[..., None] + sines
+
+    def sampled(self, h: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """``x0(t_k)`` and ``v0(t_k)`` at ``t_k = k h``, ``k < count``: shapes (count, A), read-only, kept.
+
+        A run reads them three times (the controller's reference samples, its
+        exogenous inputs, the tracking error): computed once per reference. The
+        same numbers as :meth:`position` and :meth:`velocity_at` of
+        ``np.arange(count) * h`` (elementwise: any prefix is the shorter run's).
+        """
+        key = (float(h), int(count))
+        found = self._cache.get(key)
+        if found is None:
+            t = np.arange(count) * float(h)
+            found = (self.position(t), self.velocity_at(t))
+            for array in found:
+                array.setflags(write=False)
+            self._cache.clear()  # one sampling per run: keep only the latest
+            self._cache[key] = found
+        return found
 
     def velocity_at(self, t: float | np.ndarray) -> np.ndarray:
         """``v0(t) = x0'(t)``, eq. (5); shape ``t.shape + (A,)``."""

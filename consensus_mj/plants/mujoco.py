@@ -660,8 +660,14 @@ class MujocoPlant:
             out.set(forces[0])
             step(model, data, self.substeps)
             return
+        view = out.view
+        if view is None:  # an irregular layout (a user robot): fancy indexing
+            for force in forces:
+                out.set(force)
+                step(model, data)
+            return
         for force in forces:
-            out.set(force)
+            view[...] = force
             step(model, data)
 
     def _steady_forcing(self) -> bool:

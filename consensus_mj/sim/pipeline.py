@@ -287,9 +287,10 @@ def execute_batch(batch: Sequence[Prepared], *, plant: Plant | None = None, read
 
 
 def _x_ref(batch: Sequence[Prepared]) -> np.ndarray:
+    """Each team's ``x0(t_k)``, (K + 1, B, A): the samples its controller took (``Reference.sampled``, computed once)."""
     s = batch[0].scenario
-    t = np.arange(s.n_control_steps() + 1) * s.controller.control_period
-    return np.stack([p.setup.reference.position(t) for p in batch], axis=1)
+    n, h = s.n_control_steps(), float(s.controller.control_period)
+    return np.stack([p.setup.reference.sampled(h, n + 2)[0][: n + 1] for p in batch], axis=1)
 
 
 def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int) -> RunResult:
