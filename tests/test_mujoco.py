@@ -275,8 +275,9 @@ def test_every_hold_path_gives_the_bits_of_the_python_loop(name, values, monkeyp
 
 
 @pytest.mark.parametrize("path", ["loop", "auto", "rollout"])
-def test_a_solver_warning_is_reported_on_every_hold_path(path, monkeypatch):
+def test_a_solver_warning_is_reported_on_every_hold_path(path, monkeypatch, tmp_path):
     """rollout clears MuJoCo's warning counters when it starts a hold: the plant sums them, so none is lost."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the warning to MUJOCO_LOG.TXT in the working directory
     monkeypatch.setattr(MujocoPlant, "hold_path", path)
     plant = make_plant(prepare(apply_overrides(load_scenario("paper-case2-dobc"), duration=1.0)))
     plant.reset()
