@@ -236,6 +236,10 @@ def _sweep_line(outcome) -> str:
 
 def sweep(args, signals, argv: list[str]) -> int:
     """consensus-mj sweep: the sweep directory service, then --record-worst through the run service."""
+    if not args.scheduler and isinstance(args.workers, int) and args.workers > 1:
+        from .sim.workers import start_worker_server  # standard library only
+
+        start_worker_server()  # the workers' imports run beside this command's own
     from .cli import _error
     from .io.signals import signal_exit
     from .io.sweepdir import run_sweep

@@ -33,7 +33,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import logging
-import multiprocessing
 import os
 import signal
 import threading
@@ -53,6 +52,7 @@ from ..spec.setup import realize
 from .pipeline import Prepared, batch_key, execute, execute_batch, prepare_setup, require_observer
 from .proof import Unproven, law_kind
 from .results import RunMetrics, RunResult, rms_ratio
+from .workers import PRELOAD, worker_context
 
 log = logging.getLogger(__name__)
 
@@ -599,9 +599,6 @@ class InlineExecutor:
 # A worker process's stop flag, set by the driver's ProcessExecutor.cancel (see _init_worker).
 _worker_stop: Any = None
 
-# Imported once by the forkserver, so that every worker forks with them loaded
-# (a worker's start-up is a fork, not 0.5 s of imports).
-PRELOAD = ("consensus_mj.sim.sweep", "consensus_mj.plants.mujoco", "consensus_mj.control.compiled")
 QUEUED_PER_SLOT = 1  # batches handed to a pool beyond the one each slot runs (the rest are cut as slots free up)
 
 
@@ -653,7 +650,8 @@ class ProcessExecutor:
 
     The workers are started when the executor is made, from a background
     thread (the driver goes on validating the plan meanwhile), by a
-    forkserver that imports :data:`PRELOAD` once; they persist for the whole
+    forkserver that imports :data:`~consensus_mj.sim.workers.PRELOAD` once
+    (:mod:`consensus_mj.sim.workers`); they persist for the whole
     sweep, so the imports and the process start-up are paid once per worker,
     and each worker's memos (certificates, compiled loops, team maps) serve
     all of its batches. :meth:`cancel` sets a flag the workers' simulation
@@ -662,10 +660,7 @@ class ProcessExecutor:
     """
 
     def __init__(self, workers: int, should_stop: Callable[[], str | None] | None = None) -> None:
-        methods = multiprocessing.get_all_start_methods()
-        context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-        if "forkserver" in methods:
-            context.set_forkserver_preload(list(PRELOAD))  # read when the forkserver starts (once per process)
+        context = worker_context()  # forkserver preloading the package (sim/workers.py), else spawn
         self._stop = context.Event()
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                                            initargs=(self._stop,))
