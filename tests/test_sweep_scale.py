@@ -126,3 +126,23 @@ def test_a_plan_of_a_point_refused_by_the_gate_is_refused_before_any_worker_runs
     with pytest.raises(Unproven, match=r"^sweep point controller.gamma=40, seed 1: short.toml: controller.gamma: 40 is not"):
         run_sweep(load_scenario(short(tmp_path)), plan_points("1-3", ["controller.gamma=2,40"]), out=out, workers=2)
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_workers_run_the_drivers_package_whatever_the_working_directory_holds(tmp_path):
+    """A decoy consensus_mj in the working directory: the forkserver must not preload it (3.11 puts the cwd first)."""
+    import subprocess
+    import sys
+
+    script = Path(sys.executable).with_name("consensus-mj")
+    if not script.exists():
+        pytest.skip("the consensus-mj console script is not installed beside this interpreter")
+    decoy = tmp_path / "consensus_mj" / "sim"
+    decoy.mkdir(parents=True)
+    for name in ("__init__.py", "sim/__init__.py", "sim/sweep.py"):
+        (tmp_path / "consensus_mj" / name).write_text("# a decoy: not the package the driver runs\n")
+    path = short(tmp_path, duration=1.0)
+    done = subprocess.run([str(script), "sweep", str(path), "--seeds", "1-4", "--workers", "2", "--out", str(tmp_path / "sw")],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert len((tmp_path / "sw" / "runs.csv").read_text().splitlines()) == 5

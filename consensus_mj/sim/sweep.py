@@ -52,7 +52,7 @@ from ..spec.setup import realize
 from .pipeline import Prepared, batch_key, execute, execute_batch, prepare_setup, require_observer
 from .proof import Unproven, law_kind
 from .results import RunMetrics, RunResult, rms_ratio
-from .workers import PRELOAD, worker_context
+from .workers import PRELOAD, check_package, package_file, start_worker_server, worker_context
 
 log = logging.getLogger(__name__)
 
@@ -602,10 +602,14 @@ _worker_stop: Any = None
 QUEUED_PER_SLOT = 1  # batches handed to a pool beyond the one each slot runs (the rest are cut as slots free up)
 
 
-def _init_worker(stop: Any) -> None:
-    """A worker process: SIGINT (a terminal's Ctrl-C reaches the process group) is the driver's; keep the stop flag."""
+def _init_worker(stop: Any, package: str) -> None:
+    """A worker process: SIGINT (a terminal's Ctrl-C reaches the process group) is the driver's; keep the stop flag.
+
+    ``package`` is where the driver imported this package from: the worker's must be the same one.
+    """
     global _worker_stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    check_package(package)
     _worker_stop = stop
 
 
@@ -661,9 +665,10 @@ class ProcessExecutor:
 
     def __init__(self, workers: int, should_stop: Callable[[], str | None] | None = None) -> None:
         context = worker_context()  # forkserver preloading the package (sim/workers.py), else spawn
+        start_worker_server()  # (already running when the sweep command started it)
         self._stop = context.Event()
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                                           initargs=(self._stop,))
+                                           initargs=(self._stop, package_file()))
         self.slots = workers
         self.should_stop = should_stop
         self._starter = threading.Thread(target=self._start_workers, name="sweep-workers", daemon=True)

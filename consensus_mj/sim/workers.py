@@ -8,14 +8,24 @@ the imports are paid once per sweep instead of once per worker.
 calls it before it imports anything heavy itself, so that the server's
 imports and the command's own run on the two cores at once. This module
 imports only the standard library, so calling it costs the command nothing.
+
+The server must import the modules the driver runs, not others of the same
+name: Python 3.11's forkserver imports its preload list with its own
+``sys.path``, whose first entry is the working directory (a checkout of
+another version there would be imported instead). The server is therefore
+started with ``PYTHONSAFEPATH`` (no working directory) and ``PYTHONPATH`` set
+to the driver's ``sys.path``, and each worker checks that its package is the
+driver's (:func:`check_package`).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import sys
 from multiprocessing.context import BaseContext
 
-__all__ = ["PRELOAD", "worker_context", "start_worker_server"]
+__all__ = ["PRELOAD", "worker_context", "start_worker_server", "package_file", "check_package"]
 
 PRELOAD = ("consensus_mj.sim.sweep", "consensus_mj.plants.mujoco", "consensus_mj.control.compiled")
 
@@ -30,9 +40,33 @@ def worker_context() -> BaseContext:
 
 
 def start_worker_server() -> None:
-    """Start the forkserver now (it imports :data:`PRELOAD` in its own process); no-op without forkserver."""
+    """Start the forkserver now, importing :data:`PRELOAD` from the driver's ``sys.path``; no-op without forkserver."""
     context = worker_context()
-    if context.get_start_method() == "forkserver":
-        from multiprocessing import forkserver
+    if context.get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
 
-        forkserver.ensure_running()
+    names = ("PYTHONSAFEPATH", "PYTHONPATH")
+    saved = {name: os.environ.get(name) for name in names}
+    os.environ["PYTHONSAFEPATH"] = "1"
+    os.environ["PYTHONPATH"] = os.pathsep.join(os.path.abspath(entry or os.curdir) for entry in sys.path)
+    try:
+        forkserver.ensure_running()  # spawns the server (if not running) with this environment, and returns
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def package_file() -> str:
+    """Where this process imported the package from."""
+    return os.path.abspath(sys.modules["consensus_mj"].__file__ or "")
+
+
+def check_package(expected: str) -> None:
+    """In a worker: the package is the driver's (``expected``: its :func:`package_file`), or RuntimeError."""
+    found = package_file()
+    if found != expected:
+        raise RuntimeError(f"a sweep worker imported consensus_mj from {found}, the driver from {expected}")
