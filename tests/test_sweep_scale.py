@@ -1,4 +1,4 @@
-"""Sweeps at scale: one proof per distinct loop, a plan checked in constant memory, batches without stragglers,
+"""Sweeps at scale: one proof per distinct loop, a plan checked in constant memory, batches in equal rounds,
 workers that start early and persist (issue 20; the timings are benchmarks/bench_sweep.py's)."""
 
 from __future__ import annotations
@@ -67,14 +67,18 @@ def test_generated_graphs_that_come_out_equal_share_one_certificate(tmp_path, co
     assert len(counted_certificates) == len(distinct), (len(counted_certificates), len(distinct))
 
 
-def test_guided_batches_shrink_towards_the_end_and_cover_every_point(tmp_path):
+def test_batches_come_in_rounds_of_equal_size_one_per_worker(tmp_path):
     base = load_scenario(short(tmp_path))
-    points = sw.validate_points(base, plan_points("1-256"))
-    sizes = [len(b.points) for b in sw.make_batches(base, points, workers=2)]
-    assert sizes == [64, 48, 36, 27, 21, 16, 16, 16, 12]  # 256 agents at most, then 1/4 of what is left, 64 agents at least
-    assert [len(b.points) for b in sw.make_batches(base, points, workers=1)] == [64, 64, 64, 64]  # one worker: full batches
+    points = sw.validate_points(base, plan_points("1-300"))
+    assert [len(b.points) for b in sw.make_batches(base, points, workers=2)] == [75] * 4  # two rounds of two
+    assert [len(b.points) for b in sw.make_batches(base, points, workers=1)] == [128, 128, 44]  # one worker: full ones
+    assert [len(b.points) for b in sw.make_batches(base, points[:64], workers=2)] == [32, 32]  # 128 agents at least
+    sizes = sw.batch_sizes(10_000, agents=4, workers=2, agents_per_batch=sw.AGENTS_PER_BATCH)
+    assert len(sizes) % 2 == 0 and set(sizes) == {125} and sum(sizes) == 10_000  # 40 rounds, each worker one per round
+    sizes = sw.batch_sizes(1001, agents=4, workers=3, agents_per_batch=sw.AGENTS_PER_BATCH)
+    assert len(sizes) % 3 == 0 and max(sizes) - min(sizes) <= 1 and sum(sizes) == 1001
     indices = [p.index for b in sw.make_batches(base, points, workers=2) for p in b.points]
-    assert indices == list(range(256))
+    assert indices == list(range(300))
 
 
 def test_batches_cut_from_a_checked_plan_equal_those_of_the_validated_points(tmp_path):

@@ -8,14 +8,18 @@ Stages, each a plain function of plain data:
    :func:`~consensus_mj.sim.pipeline.prepare_setup` (the DOBC, or law (7) when
    the scenario's observer is off; with ``compare`` also law (7) on its own
    certificate). Certificates are memoized by content, so points that differ
-   only in their seed cost a realization each. Each point keeps what a worker
-   needs to make it again (its key paths and values) and the digest of its
-   runs' :func:`~consensus_mj.sim.pipeline.batch_key`, nothing larger.
-2. :func:`make_batches`: points of one structure are cut into
-   :class:`BatchTask` s of at most :data:`AGENTS_PER_BATCH` agents (teams of
-   up to :data:`PACK_MAX_AGENTS` agents, contacts off, are packed side by
-   side; others run one at a time), at least ``workers`` of them when there
-   are that many points.
+   only in their seed cost a realization each (their graphs, schedule,
+   compiled loop and certificate are shared objects). :func:`check_plan`
+   keeps a 4-byte structure number per point (a sweep's driver); the list
+   of :class:`ValidatedPoint` keeps what a worker needs to make a point
+   again (its key paths and values) and the digest of its runs'
+   :func:`~consensus_mj.sim.pipeline.batch_key`.
+2. :func:`plan_batches` (from a checked plan, read again) or
+   :func:`make_batches` (from the list): points of one structure are cut
+   into :class:`BatchTask` s of at most :data:`AGENTS_PER_BATCH` agents
+   (teams of up to :data:`PACK_MAX_AGENTS` agents, contacts off, are packed
+   side by side; others run one at a time), with several workers in rounds
+   of equal batches (:func:`batch_sizes`).
 3. :func:`run_batch` (a worker, or this process): makes each point's
    scenario from the sweep's (``with_values``) and its
    :class:`~consensus_mj.sim.pipeline.Prepared` again, and runs the batch
@@ -57,16 +61,16 @@ from .workers import PRELOAD, check_package, package_file, start_worker_server, 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "METRICS", "AGENTS_PER_BATCH", "MIN_AGENTS_PER_BATCH", "GUIDED_SHARE", "PACK_MAX_AGENTS", "RowKey", "SweepRow",
+    "METRICS", "AGENTS_PER_BATCH", "MIN_AGENTS_PER_BATCH", "MIN_ROUNDS", "PACK_MAX_AGENTS", "RowKey", "SweepRow",
     "ValidatedPoint", "PointTask", "Structure", "CheckedPlan", "BatchTask", "BatchRows", "prepare_runs",
-    "validate_points", "check_plan", "batch_size", "make_batches", "plan_batches", "run_batch", "Executor",
+    "validate_points", "check_plan", "batch_sizes", "make_batches", "plan_batches", "run_batch", "Executor",
     "InlineExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "run_batches", "PRELOAD",
 ]
 
 METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error")
-AGENTS_PER_BATCH = 256  # MuJoCo steps fastest per agent around 100-300 bodies per model
-MIN_AGENTS_PER_BATCH = 64  # smaller packed models pay more per agent (per-step Python, MuJoCo's own overhead)
-GUIDED_SHARE = 2  # with several workers, a batch takes 1 / (GUIDED_SHARE workers) of the points still to cut
+AGENTS_PER_BATCH = 512  # a packed run costs least per agent-step around 128-256 teams of 4 (benchmarks/README.md)
+MIN_AGENTS_PER_BATCH = 128  # smaller packed models cost more per run (per-step Python; 64 agents: +40 %)
+MIN_ROUNDS = 2  # with several workers, batches of at least two rounds: a worker that falls behind takes fewer
 PACK_MAX_AGENTS = DENSE_MAX_AGENTS  # teams up to this size are packed (their controller is the stacked dense one)
 POLL_S = 0.2  # how often a waiting driver looks at should_stop
 
@@ -390,69 +394,76 @@ class BatchTask:
 BatchRows = list[tuple[int, SweepRow]]
 
 
-def batch_size(*, remaining: int, total: int, agents: int, workers: int, agents_per_batch: int) -> int:
-    """Points in the next batch of a packable structure (guided self-scheduling).
+def batch_sizes(count: int, *, agents: int, workers: int, agents_per_batch: int) -> list[int]:
+    """How the ``count`` points of one packable structure are cut into batches (in plan order).
 
-    At most ``agents_per_batch`` agents; with one worker, as many as that
-    allows (fewer simulations: each has a fixed cost). With more, a batch
-    holds about ``1 / (GUIDED_SHARE workers)`` of the points still to cut
-    (``remaining`` of ``total``), and at least :data:`MIN_AGENTS_PER_BATCH`
-    agents: batches shrink towards the end of the plan, so the workers that
-    finish first take the small last ones and all finish together (no
-    straggler), while ``total >= workers`` points still make at least
-    ``workers`` batches.
+    With one worker: batches of at most ``agents_per_batch`` agents (fewer
+    simulations: each has a fixed cost). With more, the points are cut into
+    ``workers x rounds`` batches of equal size (within one point), so that
+    workers running at the same speed all finish together (no straggler
+    batch) while a worker that falls behind simply takes fewer of them:
+    at least :data:`MIN_ROUNDS` rounds (room to rebalance), as many as the
+    agent limit needs, and no more than keeps each batch at
+    :data:`MIN_AGENTS_PER_BATCH` agents or more (a smaller packed model costs
+    more per run: benchmarks/README.md).
     """
-    cap = max(1, agents_per_batch // max(1, agents))
+    if count <= 0:
+        return []
+    agents = max(1, agents)
+    cap = max(1, agents_per_batch // agents)
     if workers <= 1:
-        return cap
-    guided = -(-remaining // (GUIDED_SHARE * workers))
-    floor = max(1, MIN_AGENTS_PER_BATCH // max(1, agents))
-    by_workers = max(1, total // workers)
-    return max(1, min(cap, by_workers, max(floor, guided)))
+        return [cap] * (count // cap) + ([count % cap] if count % cap else [])
+    floor = min(cap, max(1, MIN_AGENTS_PER_BATCH // agents))
+    rounds = max(MIN_ROUNDS, -(-count // (workers * cap)))
+    rounds = max(1, min(rounds, count // (workers * floor)))
+    batches = min(count, workers * rounds)
+    base, extra = divmod(count, batches)
+    return [base + 1] * extra + [base] * (batches - extra)
 
 
 class _Batcher:
-    """Cuts points (in plan order) into batches of their structure: one pending batch per structure."""
+    """Cuts points (in plan order) into batches of their structure: one pending batch per structure.
 
-    def __init__(self, scenario: Scenario, *, total: int, workers: int, compare: bool, allow_unproven: bool,
-                 agents_per_batch: int | None) -> None:
-        self.scenario, self.total, self.workers = scenario, total, workers
-        self.compare, self.allow_unproven = compare, allow_unproven
-        self.limit = AGENTS_PER_BATCH if agents_per_batch is None else int(agents_per_batch)
-        self.remaining = total  # points not yet in an emitted batch
-        self.pending: dict[Any, tuple[list[PointTask], int]] = {}  # structure -> (tasks, target size)
+    ``counts`` holds the number of points of each packable structure (cut by :func:`batch_sizes`).
+    """
+
+    def __init__(self, scenario: Scenario, *, counts: dict[Any, tuple[int, int]], workers: int, compare: bool,
+                 allow_unproven: bool, agents_per_batch: int | None) -> None:
+        self.scenario, self.compare, self.allow_unproven = scenario, compare, allow_unproven
+        limit = AGENTS_PER_BATCH if agents_per_batch is None else int(agents_per_batch)
+        # Per structure: the sizes of its batches still to fill (reversed: the next one last).
+        self.sizes = {key: batch_sizes(count, agents=agents, workers=workers, agents_per_batch=limit)[::-1]
+                      for key, (count, agents) in counts.items()}
+        self.pending: dict[Any, list[PointTask]] = {}
 
     def _task(self, tasks: Sequence[PointTask], packed: bool) -> BatchTask:
-        self.remaining -= len(tasks)
         return BatchTask(scenario=self.scenario, points=tuple(tasks), packed=packed and len(tasks) > 1,
                          compare=self.compare, allow_unproven=self.allow_unproven)
 
-    def _size(self, agents: int) -> int:
-        return batch_size(remaining=self.remaining, total=self.total, agents=agents, workers=self.workers,
-                          agents_per_batch=self.limit)
-
-    def add(self, structure: Any, task: PointTask, *, agents: int, packable: bool) -> BatchTask | None:
+    def add(self, structure: Any, task: PointTask, *, packable: bool) -> BatchTask | None:
         """Take a point; the batch it completes, if any."""
         if not packable:
             return self._task([task], False)
-        tasks, size = self.pending.get(structure) or ([], self._size(agents))
+        tasks = self.pending.setdefault(structure, [])
         tasks.append(task)
-        if len(tasks) >= size:
-            self.pending.pop(structure, None)
+        sizes = self.sizes[structure]
+        if len(tasks) >= (sizes[-1] if sizes else 1):
+            if sizes:
+                sizes.pop()
+            del self.pending[structure]
             return self._task(tasks, True)
-        self.pending[structure] = (tasks, size)
         return None
 
     def rest(self) -> Iterator[BatchTask]:
-        """The batches still pending, in order of their first point."""
-        for tasks, _ in sorted(self.pending.values(), key=lambda entry: entry[0][0].index):
+        """The batches still pending, in order of their first point (none when the counts were right)."""
+        for tasks in sorted(self.pending.values(), key=lambda entry: entry[0].index):
             yield self._task(tasks, True)
         self.pending.clear()
 
 
 def make_batches(scenario: Scenario, points: Sequence[ValidatedPoint], *, workers: int, compare: bool = False,
                  allow_unproven: bool = False, agents_per_batch: int | None = None) -> list[BatchTask]:
-    """Group ``points`` by structure and cut the groups into batches (:func:`batch_size`).
+    """Group ``points`` by structure and cut the groups into batches (:func:`batch_sizes`).
 
     Parameters
     ----------
@@ -470,10 +481,13 @@ def make_batches(scenario: Scenario, points: Sequence[ValidatedPoint], *, worker
     list of BatchTask
         Points in plan order within a batch.
     """
-    batcher = _Batcher(scenario, total=len(points), workers=workers, compare=compare, allow_unproven=allow_unproven,
+    counts: dict[Any, tuple[int, int]] = {}
+    for p in points:
+        if p.packable:
+            counts[p.structure] = (counts.get(p.structure, (0, 0))[0] + 1, p.agents)
+    batcher = _Batcher(scenario, counts=counts, workers=workers, compare=compare, allow_unproven=allow_unproven,
                        agents_per_batch=agents_per_batch)
-    batches = [b for p in points
-               if (b := batcher.add(p.structure, p.task, agents=p.agents, packable=p.packable)) is not None]
+    batches = [b for p in points if (b := batcher.add(p.structure, p.task, packable=p.packable)) is not None]
     return batches + list(batcher.rest())
 
 
@@ -489,17 +503,21 @@ def plan_batches(scenario: Scenario, checked: CheckedPlan, *, workers: int, todo
     compare, allow_unproven, agents_per_batch : as :func:`make_batches`
     """
     plan = checked.plan
-    total = len(checked) if todo is None else sum(1 for i in range(len(checked)) if todo(i))
-    batcher = _Batcher(scenario, total=total, workers=workers, compare=compare, allow_unproven=allow_unproven,
+    per_structure = [0] * len(checked.structures)
+    for index, sid in enumerate(checked.ids):
+        if todo is None or todo(index):
+            per_structure[sid] += 1
+    counts = {sid: (count, checked.structures[sid].agents) for sid, count in enumerate(per_structure)
+              if checked.structures[sid].packable}
+    batcher = _Batcher(scenario, counts=counts, workers=workers, compare=compare, allow_unproven=allow_unproven,
                        agents_per_batch=agents_per_batch)
     for point in plan.iter_points():
         if todo is not None and not todo(point.index):
             continue
         sid = checked.ids[point.index]
-        structure = checked.structures[sid]
         task = PointTask(index=point.index, key=(point.texts, point.seed), values=plan.values_of(point),
                          labels=plan.labels_of(point))
-        batch = batcher.add(sid, task, agents=structure.agents, packable=structure.packable)
+        batch = batcher.add(sid, task, packable=checked.structures[sid].packable)
         if batch is not None:
             yield batch
     yield from batcher.rest()
