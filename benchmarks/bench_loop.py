@@ -7,7 +7,8 @@ model for the same number of physics steps and (b) the full closed-loop run
 writing the ``.rrd`` recording. Medians over the repeats are reported.
 
 It also runs a 60 s, 1000-robot ``consensus-mj run swarm-1000`` in a child
-process and reads its peak resident memory.
+process and reads its peak resident memory, and splits the recording of a
+4-robot run into its fixed cost and a cost per simulated second.
 
 Usage::
 
@@ -68,6 +69,67 @@ def full_run(prepared, out: Path) -> tuple[float, float, int]:
     started = time.perf_counter()
     write_recording(out / "recording.rrd", prepared, [("", "DOBC", result, prepared.certificate)])
     return result.metrics.wall_time_s, time.perf_counter() - started, result.metrics.physics_steps
+
+
+def recording_fixed_cost(repeats: int) -> dict:
+    """The recording's fixed cost for 4 robots: the intercept of recording time against run length (1, 10, 60 s).
+
+    The recording of a paper-case2-dobc run is timed (median of ``repeats``,
+    after one untimed warm-up) for three run lengths; a least-squares line
+    through the three medians splits it into a per-second part and the
+    fixed part (blueprint, static entities, stream set-up, the file's write).
+    """
+    lengths, medians = [1.0, 10.0, 60.0], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seconds in lengths:
+            prepared = prepare("paper-case2-dobc", duration=seconds)
+            result = execute(prepared)
+            runs = [("", "DOBC", result, prepared.certificate)]
+            write_recording(Path(tmp) / "warm.rrd", prepared, runs)
+            times = []
+            for r in range(repeats):
+                started = time.perf_counter()
+                write_recording(Path(tmp) / f"r{r}.rrd", prepared, runs)
+                times.append(time.perf_counter() - started)
+            medians.append(statistics.median(times))
+    slope, intercept = np.polyfit(lengths, medians, 1)
+    return {"run_s": lengths, "recording_median_s": medians, "fixed_s": float(intercept), "per_run_second_s": float(slope)}
+
+
+def hold_paths(repeats: int, holds: int = 2000) -> list[dict]:
+    """CPU microseconds per hold (``advance`` with zero commands) of each of the plant's bit-identical hold paths.
+
+    ``loop`` steps the substeps from Python, ``rollout`` hands each hold to
+    ``mujoco.rollout`` (Python once per hold), ``auto`` is the default (one
+    ``mj_step(nstep=S)`` when the forcing is steady, else the loop). On the
+    paper case (wind on), the same case without wind, and a packed batch of
+    64 paper teams (a sweep's model); best of ``repeats``.
+    """
+    from consensus_mj import load_scenario
+    from consensus_mj.plants.mujoco import MujocoPlant
+
+    base = load_scenario("paper-case2-dobc").with_values({"duration": 2.0, "transient": 1.0})
+    cases = [("paper-case2-dobc, 4 robots", [prepare(base)]),
+             ("no wind, 4 robots", [prepare(base.with_values({"disturbance.enabled": False, "observer.enabled": False}))]),
+             ("64 packed teams, 256 robots", [prepare(base.with_seed(seed)) for seed in range(1, 65)])]
+    rows = []
+    for label, batch in cases:
+        plant = make_plant(batch)
+        u = np.zeros(plant.batch_shape)
+        count = max(20, holds // len(batch))
+        best: dict[str, float] = {}
+        for _ in range(repeats):
+            for path in ("loop", "rollout", "auto"):
+                MujocoPlant.hold_path = path
+                plant.reset()
+                started = time.process_time()  # CPU time: single-threaded work, steadier than wall time on a shared machine
+                for _ in range(count):
+                    plant.advance(u)
+                best[path] = min(best.get(path, np.inf), (time.process_time() - started) / count)
+        MujocoPlant.hold_path = "auto"
+        rows.append({"case": label, "substeps": plant.substeps, "steady": bool(plant._steady),
+                     **{f"{k}_us_per_hold": 1e6 * v for k, v in best.items()}})
+    return rows
 
 
 def peak_memory_of_a_60s_1000_robot_run() -> float:
@@ -135,17 +197,24 @@ def main() -> int:
     slope = (float(np.log(by_name["swarm-1000"]["full_us_per_step"] / by_name["swarm-100"]["full_us_per_step"]) / np.log(10.0))
              if "swarm-100" in by_name and "swarm-1000" in by_name else float("nan"))
     memory = None if args.quick or args.cases else peak_memory_of_a_60s_1000_robot_run()
+    fixed = recording_fixed_cost(repeats)
+    holds = hold_paths(repeats)
     summary = {
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, python {platform.python_version()}, mujoco {mujoco.__version__}",
         "repeats": repeats,
         "cases": rows,
         "loglog_slope_100_to_1000": slope,
         "peak_memory_gib_60s_1000_robots": memory,
+        "recording_fixed_cost_4_robots": fixed,
+        "hold_paths": holds,
         "targets": {
             "ratio": all(r["ratio_full_bare"] <= r["target_ratio"] for r in rows),
             "slope<=1.1": None if np.isnan(slope) else slope <= 1.1,
             "recording<=10%": all(r["recording_share_of_loop"] <= 0.10 for r in rows),
             "memory<4GiB": None if memory is None else memory < 4.0,
+            "recording_fixed<0.04s": fixed["fixed_s"] < 0.04,
+            "swarm-1000 loop<=1.2x(bare+xfrc)": (by_name["swarm-1000"]["ratio_loop_bare_with_xfrc"] <= 1.2
+                                                 if "swarm-1000" in by_name else None),
         },
     }
 
@@ -168,6 +237,12 @@ def main() -> int:
     print(f"time per physics step, N = 100 -> 1000: log-log slope {slope:.3f} (target <= 1.1)")
     if memory is not None:
         print(f"peak memory of a 60 s run of 1000 robots (recording on): {memory:.2f} GiB (target < 4 GiB)")
+    print("hold paths (CPU us per hold, best of the repeats; the same bits on every path):")
+    for h in holds:
+        print(f"  {h['case']:<28} S={h['substeps']} {'steady' if h['steady'] else 'varying'} forcing: loop "
+              f"{h['loop_us_per_hold']:.1f}, rollout {h['rollout_us_per_hold']:.1f}, auto {h['auto_us_per_hold']:.1f}")
+    print(f"recording of 4 robots: fixed {fixed['fixed_s']:.4f} s + {fixed['per_run_second_s'] * 1e3:.2f} ms per simulated s "
+          f"(medians {', '.join(f'{m:.3f}' for m in fixed['recording_median_s'])} s for runs of 1, 10, 60 s; target < 0.04 s)")
     print("targets: " + ", ".join(f"{k} {'met' if v else ('-' if v is None else 'MISSED')}" for k, v in summary["targets"].items()))
     args.json.write_text(json.dumps(summary, indent=2) + "\n")
     print(f"wrote {args.json}")
