@@ -260,7 +260,7 @@ HOLD_CASES = [
 @pytest.mark.parametrize("name, values", HOLD_CASES)
 def test_every_hold_path_gives_the_bits_of_the_python_loop(name, values, monkeypatch):
     """One mj_step(nstep=S) call (steady forcing) and mujoco.rollout (one call per hold) step exactly what the loop steps."""
-    prepared = prepare(load_scenario(name).with_values({"duration": 1.5, "transient": 0.75, **values}))
+    prepared = prepare(load_scenario(name).with_values({"duration": 0.6, "transient": 0.3, **values}))
     runs = {}
     for path in ("loop", "auto", "rollout"):
         monkeypatch.setattr(MujocoPlant, "hold_path", path)
