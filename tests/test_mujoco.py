@@ -285,3 +285,47 @@ def test_a_servo_beyond_what_mujoco_integrates_is_refused(kv, mass):
     with pytest.raises(ScenarioError, match=r"plant.kv: the servo can accelerate a robot by kv x 25 m/s / mass"):
         load_scenario("paper-case2-dobc").with_values({"plant.kv": kv, "plant.mass": mass})
     assert load_scenario("paper-case2-dobc").with_values({"plant.kv": kv, "plant.mass": 1.0}).plant.kv == kv
+
+
+# ------------------------------------------------------------- hold paths ---
+
+HOLD_CASES = [
+    ("paper-case2-dobc", {}),  # the wind varies over each hold: loop or rollout
+    ("paper-case2-dobc", {"plant.wind": "qfrc_applied"}),
+    ("paper-case1", {"plant.kind": "mujoco"}),  # no wind: "auto" takes one mj_step(nstep=S) per hold
+    ("planar-team", {}),
+    ("diffdrive-team", {}),
+]
+
+
+@pytest.mark.parametrize("name, values", HOLD_CASES)
+def test_every_hold_path_gives_the_bits_of_the_python_loop(name, values, monkeypatch):
+    """One mj_step(nstep=S) call (steady forcing) and mujoco.rollout (one call per hold) step exactly what the loop steps."""
+    prepared = prepare(load_scenario(name).with_values({"duration": 0.6, "transient": 0.3, **values}))
+    runs = {}
+    for path in ("loop", "auto", "rollout"):
+        monkeypatch.setattr(MujocoPlant, "hold_path", path)
+        runs[path] = execute(prepared)
+    assert runs["loop"].status == "ok"
+    for path in ("auto", "rollout"):
+        for key in ("x", "v", "u", "d", "d_hat"):
+            np.testing.assert_array_equal(getattr(runs[path], key), getattr(runs["loop"], key), err_msg=f"{path}: {key}")
+        assert runs[path].metrics.tracking == runs["loop"].metrics.tracking
+    plant = make_plant(prepared)
+    assert plant._steady == (name == "paper-case1")  # the case that takes MuJoCo's own loop under "auto"
+
+
+@pytest.mark.parametrize("path", ["loop", "auto", "rollout"])
+def test_a_solver_warning_is_reported_on_every_hold_path(path, monkeypatch, tmp_path):
+    """rollout clears MuJoCo's warning counters when it starts a hold: the plant sums them, so none is lost."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the warning to MUJOCO_LOG.TXT in the working directory
+    monkeypatch.setattr(MujocoPlant, "hold_path", path)
+    plant = make_plant(prepare(apply_overrides(load_scenario("paper-case2-dobc"), duration=1.0)))
+    plant.reset()
+    plant.advance(np.full((1, 4, 2), np.nan))  # a bad command: MuJoCo warns (and zeroes it)
+    plant.advance(np.zeros((1, 4, 2)))  # a later hold: rollout starts it with cleared counters
+    warning = plant.warning()
+    assert warning is not None and "mjWARN_BADCTRL" in warning, warning
+    assert plant.warning() is None  # reported once
+    plant.reset()
+    assert plant.warning() is None

@@ -35,7 +35,7 @@ from ..model.closedloop import CompiledLoop
 from ..model.law import CompiledLaw, exogenous_signals
 from ..model.reference import Reference
 
-__all__ = ["DenseController", "StructuredController", "DENSE_MAX_AGENTS", "DENSE_LAPLACIAN_MAX"]
+__all__ = ["DenseController", "StructuredController", "DENSE_MAX_AGENTS", "DENSE_LAPLACIAN_MAX", "team_map", "cached_team_map"]
 
 DENSE_MAX_AGENTS = 16
 DENSE_LAPLACIAN_MAX = 256
@@ -44,8 +44,8 @@ DENSE_LAPLACIAN_MAX = 256
 def _samples(loop: CompiledLoop, reference: Reference) -> tuple[np.ndarray, np.ndarray]:
     """``x0(t_k)`` (K + 1, A) and the law's exogenous inputs ``e_k`` (K + 1, E, A) of a run."""
     n_steps = len(loop.modes) - 1
-    t = np.arange(n_steps + 1) * loop.h
-    return reference.position(t), exogenous_signals(loop.law, reference, n_steps)
+    x0 = reference.sampled(loop.h, n_steps + 2)[0][: n_steps + 1]  # the exogenous inputs' samples, shared
+    return x0, exogenous_signals(loop.law, reference, n_steps)
 
 
 def team_map(law: CompiledLaw, graph) -> np.ndarray:
@@ -75,6 +75,22 @@ def team_map(law: CompiledLaw, graph) -> np.ndarray:
     return np.vstack(rows)
 
 
+def cached_team_map(loop: CompiledLoop, mode: int) -> np.ndarray:
+    """:func:`team_map` of ``loop``'s law and graph ``mode``, kept on the loop (read-only).
+
+    A sweep's points that share a loop (same law, graphs and schedule:
+    :func:`~consensus_mj.sim.proof.compile_loop` hands them one object) share
+    its maps, so a packed batch assembles them once, not once per team.
+    """
+    key = ("team_map", int(mode))
+    found = loop._cache.get(key)
+    if found is None:
+        found = team_map(loop.law, loop.graphs[mode])
+        found.setflags(write=False)
+        loop._cache[key] = found
+    return found
+
+
 class DenseController:
     """``B`` teams of at most :data:`DENSE_MAX_AGENTS` agents, one dense map per team and mode (module docstring).
 
@@ -98,24 +114,28 @@ class DenseController:
             raise ValueError(f"dense maps are for teams of at most {DENSE_MAX_AGENTS} agents, got {self.n}")
         n, q = self.n, self.q
         self.B, self.A = len(loops), references[0].n_axes
-        self._maps = [np.ascontiguousarray(np.stack([team_map(law, p.graphs[mode]) for law, p in zip(laws, loops)]))
+        # One map per team and mode, or one map per mode broadcast over the batch when every team runs the same
+        # loop (a sweep's seeds): the same products, bit for bit, from 1/B of the memory.
+        shared = all(p is loops[0] for p in loops)
+        self._maps = [cached_team_map(loops[0], mode)[None] if shared
+                      else np.ascontiguousarray(np.stack([cached_team_map(p, mode) for p in loops]))
                       for mode in range(len(loops[0].graphs))]
-        x0, exo = zip(*(_samples(p, r) for p, r in zip(loops, references)))
-        # Rows of Y after the state and y: x0 (1), e (E): (K + 1, B, 1 + E, A).
-        self._inputs = np.ascontiguousarray(np.concatenate([np.stack(x0, axis=1)[:, :, None, :], np.stack(exo, axis=1)], axis=2))
-        self.x_ref = np.ascontiguousarray(np.stack(x0, axis=1))  # (K + 1, B, A)
+        # Rows of Y after the state and y: x0 (1), e (E): (K + 1, B, 1 + E, A), written team by team (no stacked copies).
+        self._inputs = np.empty((len(loops[0].modes), self.B, 1 + self.E, self.A))
+        for b, (p, r) in enumerate(zip(loops, references)):
+            self._inputs[:, b, 0], self._inputs[:, b, 1:] = _samples(p, r)
+        self.x_ref = self._inputs[:, :, 0]  # (K + 1, B, A)
         self.rows_in = n * q + 2 * n + 1 + self.E
         self._out_rows = n * q + 3 * n
-        self._moved_rows = slice(n * q, n * q + n)  # y - o
-        self._y_rows = slice(n * q + n, n * q + 2 * n)
-        self._input_rows = slice(n * q + 2 * n, self.rows_in)
-        self._shift = np.stack([law.shift for law in laws])[:, None, :, None]  # (B, 1, q, 1)
+        self._shift = np.stack([law.shift for law in (laws[:1] if shared else laws)])[:, None, :, None]  # (B or 1, 1, q, 1)
         self._offset = np.zeros((self.B, n, self.A))
-        self.rows = {"u": slice(n * q, n * q + n), "v": slice(n * q + n, n * q + 2 * n), "d_hat": slice(n * q + 2 * n, n * q + 3 * n)}
+        # Output blocks are Z's rows u, v, dhat (the state rows stay in the buffer: the loop never reads them).
+        self.rows = {"u": slice(0, n), "v": slice(n, 2 * n), "d_hat": slice(2 * n, 3 * n)}
         self._init = np.stack([law.init for law in laws])  # (B, q)
         # Two buffers alternate as Y and Z: Z's state rows are where the next Y needs them, so nothing is copied.
         self._buffers = [np.zeros((self.B, max(self.rows_in, self._out_rows), self.A)) for _ in range(2)]
-        self._u_views = [buf[:, self.rows["u"]] for buf in self._buffers]
+        self._views = [_BufferViews(buf, n=n, q=q, rows_in=self.rows_in, out_rows=self._out_rows) for buf in self._buffers]
+        self._shifted = np.empty(self._views[0].state.shape)  # shift (y - o) of the re-centring
         self._current = 0
 
     @property
@@ -124,12 +144,12 @@ class DenseController:
 
     @property
     def output_shape(self) -> tuple[int, int, int]:
-        return (self.B, self._out_rows, self.A)
+        return (self.B, 3 * self.n, self.A)
 
     @property
     def u(self) -> np.ndarray:
         """Commands ``u_k`` (B, n, A) of the last update (a view, valid until the next update)."""
-        return self._u_views[self._current]
+        return self._views[self._current].u
 
     def reset(self, y0: np.ndarray) -> None:
         """Zero estimates: ``s_{-1} = init * y_0`` for positions ``y0`` (B, n, A)."""
@@ -140,12 +160,12 @@ class DenseController:
         self.state = self._init[:, None, None, :] * np.asarray(y0, dtype=float).reshape(self.B, self.n, self.A)[..., None]
 
     def select(self, blocks: np.ndarray, name: str) -> np.ndarray:
-        """``name`` of output blocks ``(..., B, R, A)`` -> ``(..., B, n, A)``."""
+        """``name`` of output blocks ``(..., B, 3 n, A)`` -> ``(..., B, n, A)``."""
         return blocks[..., self.rows[name], :]
 
     def _state_rows(self) -> np.ndarray:
         """The relative state in the current buffer, as a (B, n, q, A) view."""
-        return self._buffers[self._current][:, : self.n * self.q].reshape(self.B, self.n, self.q, self.A)
+        return self._views[self._current].state
 
     @property
     def state(self) -> np.ndarray:
@@ -159,25 +179,42 @@ class DenseController:
         self._state_rows()[...] = value - self._shift * self._offset[:, :, None, :]
 
     def update(self, k: int, y: np.ndarray, mode: int) -> np.ndarray:
-        """Sample ``k``: positions ``y`` (B, n, A); returns ``Z`` (B, R, A), a view valid until the next call."""
-        Y = self._buffers[self._current][:, : self.rows_in]
+        """Sample ``k``: positions ``y`` (B, n, A); returns Z's outputs (B, 3 n, A), a view valid until the next call."""
+        Y = self._views[self._current]
         self._current ^= 1
-        Z = self._buffers[self._current][:, : self._out_rows]
-        moved = Y[:, self._moved_rows]
-        np.subtract(y, self._offset, out=moved)
-        Y[:, self._y_rows] = y
-        Y[:, self._input_rows] = self._inputs[k]
-        np.matmul(self._maps[mode], Y, out=Z)
+        Z = self._views[self._current]
+        np.subtract(y, self._offset, out=Y.moved)
+        Y.y[...] = y
+        Y.inputs[...] = self._inputs[k]
+        np.matmul(self._maps[mode], Y.Y, out=Z.Z)
         # Re-centre on the new sample: the state moves by shift (y - o), o becomes y.
-        self._state_rows()[...] -= self._shift * moved[:, :, None, :]
+        np.multiply(self._shift, Y.moved4, out=self._shifted)
+        np.subtract(Z.state, self._shifted, out=Z.state)
         self._offset[...] = y
-        return Z
+        return Z.outputs
+
+
+class _BufferViews:
+    """The views of one of :class:`DenseController`'s two buffers, made once (each slice costs a call per step)."""
+
+    def __init__(self, buf: np.ndarray, *, n: int, q: int, rows_in: int, out_rows: int) -> None:
+        B, _, A = buf.shape
+        self.Y, self.Z = buf[:, :rows_in], buf[:, :out_rows]
+        self.moved = buf[:, n * q : n * q + n]  # y - o (as Y)
+        self.moved4 = self.moved[:, :, None, :]
+        self.y = buf[:, n * q + n : n * q + 2 * n]  # y (as Y)
+        self.inputs = buf[:, n * q + 2 * n : rows_in]  # x0, e (as Y)
+        self.state = buf[:, : n * q]
+        self.state.shape = (B, n, q, A)  # in place: raises rather than copy (it must be a view of the buffer)
+        self.outputs = buf[:, n * q : n * q + 3 * n]  # u, v, dhat (as Z)
+        self.u = buf[:, n * q : n * q + n]
 
 
 class StructuredController:
     """One team of any size: the per-agent map applied to all agents and axes at once (module docstring).
 
-    Output blocks are ``(1, n A, q + 3)`` with columns ``[s (q), u, v, dhat]``.
+    Output blocks are ``(1, n A, 3)`` with columns ``[u, v, dhat]`` (a view of the outputs ``[s (q), u, v,
+    dhat]`` without the state columns, which the loop never reads).
     """
 
     def __init__(self, loops: Sequence[CompiledLoop], references: Sequence[Reference]) -> None:
@@ -203,9 +240,14 @@ class StructuredController:
         self._c_in = self._in[:, self.q + 1].reshape(n, self.A)
         self._e_in = self._in[:, self.q + 2 :].reshape(n, self.A, self.E)
         self._u_out = self._out[:, self.q].reshape(1, n, self.A)
-        self.columns = {"u": self.q, "v": self.q + 1, "d_hat": self.q + 2}
+        self._block = self._out[None, :, self.q :]  # (1, n A, 3): u, v, dhat
+        self.columns = {"u": 0, "v": 1, "d_hat": 2}
         self._shift = np.asarray(law.shift)[None, :]  # (1, q)
         self._offset = np.zeros(n * self.A)
+        self._shifted = np.empty((n * self.A, self.q))  # the re-centring's shift (y - o), into a buffer made once
+        self._pinned = np.empty((n, self.A))  # b x0(t_k)
+        self._state_out, self._state_in = self._out[:, : self.q], self._in[:, : self.q]
+        self._moved_in = self._in[:, self.q : self.q + 1]
 
     @property
     def batch_shape(self) -> tuple[int, int, int]:
@@ -213,7 +255,7 @@ class StructuredController:
 
     @property
     def output_shape(self) -> tuple[int, int, int]:
-        return (1,) + self._out.shape
+        return (1, self._out.shape[0], 3)
 
     @property
     def u(self) -> np.ndarray:
@@ -240,18 +282,20 @@ class StructuredController:
         self._out[:, : self.q] = value - self._offset[:, None] * self._shift
 
     def select(self, blocks: np.ndarray, name: str) -> np.ndarray:
-        """``name`` of output blocks ``(..., 1, n A, q + 3)`` -> ``(..., 1, n, A)``."""
+        """``name`` of output blocks ``(..., 1, n A, 3)`` -> ``(..., 1, n, A)``."""
         column = blocks[..., self.columns[name]]
         return column.reshape(column.shape[:-1] + (self.n, self.A))
 
     def update(self, k: int, y: np.ndarray, mode: int) -> np.ndarray:
         """Sample ``k``: positions ``y`` (1, n, A); returns the output block (a view, valid until the next call)."""
         y = np.asarray(y).reshape(self.n, self.A)
-        self._in[:, : self.q] = self._out[:, : self.q]
+        self._state_in[...] = self._state_out
         np.subtract(y, self._offset.reshape(self.n, self.A), out=self._y_in)  # relative to the last sample
-        np.subtract(self._pinning[mode] * self._x0[k], self._laplacians[mode] @ y, out=self._c_in)
+        np.multiply(self._pinning[mode], self._x0[k], out=self._pinned)
+        np.subtract(self._pinned, self._laplacians[mode] @ y, out=self._c_in)
         self._e_in[...] = self._exo[k]
         np.matmul(self._in, self._M_T, out=self._out)
-        self._out[:, : self.q] -= self._in[:, self.q : self.q + 1] * self._shift  # re-centre: o becomes y
+        np.multiply(self._moved_in, self._shift, out=self._shifted)  # re-centre: o becomes y
+        np.subtract(self._state_out, self._shifted, out=self._state_out)
         self._offset[...] = y.reshape(-1)
-        return self._out[None]
+        return self._block

@@ -8,6 +8,7 @@ path). The output stage (files, recording) is :mod:`consensus_mj.io` on top.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +24,7 @@ from ..control.protocol import Controller
 from ..control.readable import ReadableDOBC
 from ..core.enums import EventKind, LawKind, PlantKind, RunStatus
 from ..core.errors import BadInput
+from ..core.memo import IdentityMemo
 from ..model.certificate import Certificate
 from ..model.certify import TRANSIENT_WARNING_RATIO
 from ..model.closedloop import CompiledLoop
@@ -144,7 +146,8 @@ def prepare_setup(setup: Setup, *, law: LawKind, allow_unproven: bool = False, f
     s = setup.scenario
     loop = compile_loop(setup, plant=s.plant.kind, law=law)
     certificate = prove(setup, loop, full=full, network_scan=network_scan)
-    log.debug("proof %.2f s (%s)", time.perf_counter() - started, "proven" if certificate.proven else "unproven")
+    if log.isEnabledFor(logging.DEBUG):  # the verdict's text is not free: a sweep proves thousands of points
+        log.debug("proof %.3f s: %s", time.perf_counter() - started, verdict_text(certificate))
     gate(certificate, s, allow_unproven=allow_unproven)
     return Prepared(scenario=s, setup=setup, loop=loop, certificate=certificate, allow_unproven=allow_unproven)
 
@@ -160,16 +163,34 @@ def require_observer(prepared: Prepared) -> None:
 # ------------------------------------------------------------------ batches --
 
 
+# The two costly parts of a batch key, by the identity of the (frozen) objects they describe:
+# a sweep's points share their plant table and their mode sequence.
+_PLANT_KEYS: IdentityMemo[tuple] = IdentityMemo()
+_MODE_DIGESTS: IdentityMemo[bytes] = IdentityMemo()
+
+
+def _modes_digest(modes: np.ndarray) -> bytes:
+    def make() -> bytes:
+        return hashlib.blake2b(np.ascontiguousarray(modes, dtype=np.int64).tobytes(), digest_size=32).digest()
+
+    if isinstance(modes, np.ndarray) and not modes.flags.writeable:  # shared and read-only (Setup.modes)
+        return _MODE_DIGESTS.get((modes,), None, make)
+    return make()
+
+
 def batch_key(prepared: Prepared) -> tuple:
-    """What runs must share to be one batch: one plant model (every plant key), timing, wind model, schedule, law sizes."""
+    """What runs must share to be one batch: one plant model (every plant key), timing, wind model, schedule, law sizes.
+
+    The mode sequence enters as its digest (blake2b-256).
+    """
     s = prepared.scenario
-    plant = tuple(sorted((k, str(v)) for k, v in s.plant.model_dump().items()))
+    plant = _PLANT_KEYS.get((s.plant,), None, lambda: tuple(sorted((k, str(v)) for k, v in s.plant.model_dump().items())))
     d = s.disturbance
     assert d.C is not None  # settled by spec.checks.settle
     spec, network = prepared.loop.spec, prepared.loop.network
     sizes = (prepared.loop.law.q, prepared.loop.law.exogenous) if spec.kind != LawKind.PYTHON else ("python", spec.user_name)
     return (plant, s.agents, tuple(s.axes), s.controller.control_period, s.duration, d.W.tobytes(), d.W.shape,
-            d.C.tobytes(), np.asarray(prepared.loop.modes).tobytes(), len(prepared.setup.graphs),
+            d.C.tobytes(), _modes_digest(prepared.loop.modes), len(prepared.setup.graphs),
             s.metrics.divergence_limit, s.record_stride, repr([c.model_dump() for c in d.extra]),
             network.active, network.delay) + sizes
 
@@ -321,9 +342,10 @@ def _network_metrics(p: Prepared, counts) -> NetworkMetrics | None:
 
 
 def _x_ref(batch: Sequence[Prepared]) -> np.ndarray:
+    """Each team's ``x0(t_k)``, (K + 1, B, A): the samples its controller took (``Reference.sampled``, computed once)."""
     s = batch[0].scenario
-    t = np.arange(s.n_control_steps() + 1) * s.controller.control_period
-    return np.stack([p.setup.reference.position(t) for p in batch], axis=1)
+    n, h = s.n_control_steps(), float(s.controller.control_period)
+    return np.stack([p.setup.reference.sampled(h, n + 2)[0][: n + 1] for p in batch], axis=1)
 
 
 def limit_hits(out, b: int, *, h: float) -> LimitHits | None:

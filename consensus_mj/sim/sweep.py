@@ -8,14 +8,18 @@ Stages, each a plain function of plain data:
    :func:`~consensus_mj.sim.pipeline.prepare_setup` (the DOBC, or law (7) when
    the scenario's observer is off; with ``compare`` also law (7) on its own
    certificate). Certificates are memoized by content, so points that differ
-   only in their seed cost a realization each. Each point keeps what a worker
-   needs to make it again (its key paths and values) and the digest of its
-   runs' :func:`~consensus_mj.sim.pipeline.batch_key`, nothing larger.
-2. :func:`make_batches`: points of one structure are cut into
-   :class:`BatchTask` s of at most :data:`AGENTS_PER_BATCH` agents (teams of
-   up to :data:`PACK_MAX_AGENTS` agents, contacts off, are packed side by
-   side; others run one at a time), at least ``workers`` of them when there
-   are that many points.
+   only in their seed cost a realization each (their graphs, schedule,
+   compiled loop and certificate are shared objects). :func:`check_plan`
+   keeps a 4-byte structure number per point (a sweep's driver); the list
+   of :class:`ValidatedPoint` keeps what a worker needs to make a point
+   again (its key paths and values) and the digest of its runs'
+   :func:`~consensus_mj.sim.pipeline.batch_key`.
+2. :func:`plan_batches` (from a checked plan, read again) or
+   :func:`make_batches` (from the list): points of one structure are cut
+   into :class:`BatchTask` s of at most :data:`AGENTS_PER_BATCH` agents
+   (teams of up to :data:`PACK_MAX_AGENTS` agents, contacts off, are packed
+   side by side; others run one at a time), with several workers in rounds
+   of equal batches (:func:`batch_sizes`).
 3. :func:`run_batch` (a worker, or this process): makes each point's
    scenario from the sweep's (``with_values``) and its
    :class:`~consensus_mj.sim.pipeline.Prepared` again, and runs the batch
@@ -33,35 +37,40 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import logging
-import multiprocessing
 import os
 import signal
-from collections.abc import Callable, Iterator, Sequence
+import threading
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
+from array import array
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ..control.compiled import DENSE_MAX_AGENTS
 from ..core.enums import LawKind, PlantKind, RunStatus
 from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment
-from ..spec.points import SweepPlan, SweepPoint
+from ..spec.points import SweepPlan, SweepPoint, point_scenario, value_text
 from ..spec.scenario import ScenarioError
 from ..spec.schema import Scenario
 from ..spec.setup import realize
 from .pipeline import Prepared, batch_key, execute, execute_batch, prepare_setup, require_observer
 from .proof import Unproven, law_kind
 from .results import RunMetrics, RunResult, rms_ratio
+from .workers import PRELOAD, check_package, package_file, start_worker_server, worker_context
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "METRICS", "AGENTS_PER_BATCH", "PACK_MAX_AGENTS", "RowKey", "SweepRow", "ValidatedPoint", "PointTask", "BatchTask",
-    "BatchRows", "prepare_runs", "validate_points", "make_batches", "run_batch", "Executor", "InlineExecutor",
-    "ProcessExecutor", "DaskExecutor", "make_executor", "run_batches",
+    "METRICS", "AGENTS_PER_BATCH", "MIN_AGENTS_PER_BATCH", "MIN_ROUNDS", "PACK_MAX_AGENTS", "RowKey", "SweepRow",
+    "ValidatedPoint", "PointTask", "Structure", "CheckedPlan", "BatchTask", "BatchRows", "prepare_runs",
+    "validate_points", "check_plan", "batch_sizes", "make_batches", "plan_batches", "run_batch", "Executor",
+    "InlineExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "run_batches", "PRELOAD",
 ]
 
 METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error", "control_energy")
-AGENTS_PER_BATCH = 256  # MuJoCo steps fastest per agent around 100-300 bodies per model
+AGENTS_PER_BATCH = 512  # a packed run costs least per agent-step around 128-256 teams of 4 (benchmarks/README.md)
+MIN_AGENTS_PER_BATCH = 128  # smaller packed models cost more per run (per-step Python; 64 agents: +40 %)
+MIN_ROUNDS = 2  # with several workers, batches of at least two rounds: a worker that falls behind takes fewer
 PACK_MAX_AGENTS = DENSE_MAX_AGENTS  # teams up to this size are packed (their controller is the stacked dense one)
 POLL_S = 0.2  # how often a waiting driver looks at should_stop
 
@@ -156,8 +165,12 @@ class PointTask:
     labels: dict[str, str]
 
     def scenario_of(self, scenario: Scenario) -> Scenario:
-        """The point's scenario: ``scenario`` (the sweep's, as loaded) with the point's values set, validated."""
-        return scenario.with_values(self.values, labels=self.labels)
+        """The point's scenario: ``scenario`` (the sweep's, as loaded) with the point's values set, validated.
+
+        (:func:`~consensus_mj.spec.points.point_scenario`: the points of a batch that differ only in their
+        seed share every other table, and with them their compiled loop.)
+        """
+        return point_scenario(scenario, self.values, self.labels)
 
 
 @dataclass(frozen=True)
@@ -235,16 +248,43 @@ def _packable(scenario: Scenario) -> bool:
 def _name_point(error: BadInput, plan: SweepPlan, point: SweepPoint) -> BadInput:
     """``error`` of a point's realization or gate, prefixed with the point (its swept values and seed)."""
     labels = plan.labels_of(point)
-    shown = ", ".join(labels[k].removeprefix(f"{plan.origin} ") for k in plan.keys)
+    shown = ", ".join(labels.get(k, f"{k}={value_text(v)}").removeprefix(f"{plan.origin} ")
+                      for k, v in zip(plan.keys, point.values))  # a plan's own columns (the scorecard's) by value
     message = f"sweep point {shown + ', ' if shown else ''}seed {point.seed}: {error}"
     if isinstance(error, Unproven):
         return Unproven(message, error.certificate)
     return ScenarioError(message)
 
 
+def _check_point(scenario: Scenario, plan: SweepPlan, point: SweepPoint, *, compare: bool,
+                 allow_unproven: bool) -> ValidatedPoint:
+    """One point validated, realized and gated (its runs are made and dropped: only the record is kept)."""
+    point_scenario = plan.scenario_of(scenario, point)
+    try:
+        runs = prepare_runs(point_scenario, compare=compare, allow_unproven=allow_unproven)
+    except BadInput as error:
+        raise _name_point(error, plan, point) from None
+    task = PointTask(index=point.index, key=(point.texts, point.seed), values=plan.values_of(point),
+                     labels=plan.labels_of(point))
+    return ValidatedPoint(point=point, task=task, structure=_structure(runs), agents=point_scenario.agents,
+                          packable=_packable(point_scenario))
+
+
+def _checked(scenario: Scenario, plan: SweepPlan, *, compare: bool, allow_unproven: bool,
+             should_stop: Callable[[], str | None] | None) -> Iterator[ValidatedPoint]:
+    for point in plan.iter_points():
+        stop = should_stop() if should_stop is not None else None
+        if stop:
+            raise Interrupted(stop)
+        yield _check_point(scenario, plan, point, compare=compare, allow_unproven=allow_unproven)
+
+
 def validate_points(scenario: Scenario, plan: SweepPlan, *, compare: bool = False, allow_unproven: bool = False,
                     should_stop: Callable[[], str | None] | None = None) -> list[ValidatedPoint]:
     """Every point of ``plan`` applied to ``scenario``, validated, realized and gated (nothing runs).
+
+    (:func:`check_plan` does the same and keeps a few bytes per point: a
+    sweep's driver uses it; this list is for callers that want the records.)
 
     Parameters
     ----------
@@ -265,21 +305,66 @@ def validate_points(scenario: Scenario, plan: SweepPlan, *, compare: bool = Fals
         its ``--set KEY=VALUE``), or a set-up or law that cannot run, prefixed
         with the point.
     """
-    validated = []
-    for point in plan.points():
-        stop = should_stop() if should_stop is not None else None
-        if stop:
-            raise Interrupted(stop)
-        point_scenario = plan.scenario_of(scenario, point)
-        try:
-            runs = prepare_runs(point_scenario, compare=compare, allow_unproven=allow_unproven)
-        except BadInput as error:
-            raise _name_point(error, plan, point) from None
-        task = PointTask(index=point.index, key=(point.texts, point.seed), values=plan.values_of(point),
-                         labels=plan.labels_of(point))
-        validated.append(ValidatedPoint(point=point, task=task, structure=_structure(runs),
-                                        agents=point_scenario.agents, packable=_packable(point_scenario)))
-    return validated
+    return list(_checked(scenario, plan, compare=compare, allow_unproven=allow_unproven, should_stop=should_stop))
+
+
+@dataclass(frozen=True)
+class Structure:
+    """Points that may run as one simulation (equal :func:`~consensus_mj.sim.pipeline.batch_key` digests).
+
+    Attributes
+    ----------
+    digest : bytes
+    agents : int
+        Agents of each point's team.
+    packable : bool
+        See :attr:`ValidatedPoint.packable`.
+    """
+
+    digest: bytes
+    agents: int
+    packable: bool
+
+
+@dataclass(frozen=True)
+class CheckedPlan:
+    """A plan every point of which passed validation and the gate, as the driver keeps it.
+
+    One :class:`Structure` per distinct structure and one 4-byte structure
+    number per point: a plan of 10 000 points costs 40 kB here, however many
+    runs it has (the point tasks are made again from the plan when its
+    batches are cut: :func:`plan_batches`).
+
+    Attributes
+    ----------
+    plan : SweepPlan
+    structures : tuple of Structure
+    ids : array of int
+        The structure (index into ``structures``) of each point, in plan order.
+    """
+
+    plan: SweepPlan
+    structures: tuple[Structure, ...]
+    ids: array
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+def check_plan(scenario: Scenario, plan: SweepPlan, *, compare: bool = False, allow_unproven: bool = False,
+               should_stop: Callable[[], str | None] | None = None) -> CheckedPlan:
+    """:func:`validate_points` streamed: every point validated, realized and gated, one number kept per point.
+
+    Raises
+    ------
+    BadInput, Interrupted
+        As :func:`validate_points`.
+    """
+    structures: dict[tuple[bytes, int, bool], int] = {}
+    ids = array("I")
+    for p in _checked(scenario, plan, compare=compare, allow_unproven=allow_unproven, should_stop=should_stop):
+        ids.append(structures.setdefault((p.structure, p.agents, p.packable), len(structures)))
+    return CheckedPlan(plan=plan, structures=tuple(Structure(*key) for key in structures), ids=ids)
 
 
 # --------------------------------------------------------------- batches ---
@@ -314,17 +399,76 @@ class BatchTask:
 BatchRows = list[tuple[int, SweepRow]]
 
 
-def _chunk_size(group: Sequence[ValidatedPoint], *, total: int, workers: int, agents_per_batch: int) -> int:
-    """Points per batch of a packable group: at most ``agents_per_batch`` agents, and small enough
-    that the ``total`` points make at least ``workers`` batches."""
-    by_agents = max(1, agents_per_batch // max(1, group[0].agents))
-    by_workers = max(1, total // max(1, workers))
-    return min(by_agents, by_workers)
+def batch_sizes(count: int, *, agents: int, workers: int, agents_per_batch: int) -> list[int]:
+    """How the ``count`` points of one packable structure are cut into batches (in plan order).
+
+    With one worker: batches of at most ``agents_per_batch`` agents (fewer
+    simulations: each has a fixed cost). With more, the points are cut into
+    ``workers x rounds`` batches of equal size (within one point), so that
+    workers running at the same speed all finish together (no straggler
+    batch) while a worker that falls behind simply takes fewer of them:
+    at least :data:`MIN_ROUNDS` rounds (room to rebalance), as many as the
+    agent limit needs, and no more than keeps each batch at
+    :data:`MIN_AGENTS_PER_BATCH` agents or more (a smaller packed model costs
+    more per run: benchmarks/README.md).
+    """
+    if count <= 0:
+        return []
+    agents = max(1, agents)
+    cap = max(1, agents_per_batch // agents)
+    if workers <= 1:
+        return [cap] * (count // cap) + ([count % cap] if count % cap else [])
+    floor = min(cap, max(1, MIN_AGENTS_PER_BATCH // agents))
+    rounds = max(MIN_ROUNDS, -(-count // (workers * cap)))
+    rounds = max(1, min(rounds, count // (workers * floor)))
+    batches = min(count, workers * rounds)
+    base, extra = divmod(count, batches)
+    return [base + 1] * extra + [base] * (batches - extra)
+
+
+class _Batcher:
+    """Cuts points (in plan order) into batches of their structure: one pending batch per structure.
+
+    ``counts`` holds the number of points of each packable structure (cut by :func:`batch_sizes`).
+    """
+
+    def __init__(self, scenario: Scenario, *, counts: dict[Any, tuple[int, int]], workers: int, compare: bool,
+                 allow_unproven: bool, agents_per_batch: int | None) -> None:
+        self.scenario, self.compare, self.allow_unproven = scenario, compare, allow_unproven
+        limit = AGENTS_PER_BATCH if agents_per_batch is None else int(agents_per_batch)
+        # Per structure: the sizes of its batches still to fill (reversed: the next one last).
+        self.sizes = {key: batch_sizes(count, agents=agents, workers=workers, agents_per_batch=limit)[::-1]
+                      for key, (count, agents) in counts.items()}
+        self.pending: dict[Any, list[PointTask]] = {}
+
+    def _task(self, tasks: Sequence[PointTask], packed: bool) -> BatchTask:
+        return BatchTask(scenario=self.scenario, points=tuple(tasks), packed=packed and len(tasks) > 1,
+                         compare=self.compare, allow_unproven=self.allow_unproven)
+
+    def add(self, structure: Any, task: PointTask, *, packable: bool) -> BatchTask | None:
+        """Take a point; the batch it completes, if any."""
+        if not packable:
+            return self._task([task], False)
+        tasks = self.pending.setdefault(structure, [])
+        tasks.append(task)
+        sizes = self.sizes[structure]
+        if len(tasks) >= (sizes[-1] if sizes else 1):
+            if sizes:
+                sizes.pop()
+            del self.pending[structure]
+            return self._task(tasks, True)
+        return None
+
+    def rest(self) -> Iterator[BatchTask]:
+        """The batches still pending, in order of their first point (none when the counts were right)."""
+        for tasks in sorted(self.pending.values(), key=lambda entry: entry[0].index):
+            yield self._task(tasks, True)
+        self.pending.clear()
 
 
 def make_batches(scenario: Scenario, points: Sequence[ValidatedPoint], *, workers: int, compare: bool = False,
                  allow_unproven: bool = False, agents_per_batch: int | None = None) -> list[BatchTask]:
-    """Group ``points`` by structure and cut the groups into batches.
+    """Group ``points`` by structure and cut the groups into batches (:func:`batch_sizes`).
 
     Parameters
     ----------
@@ -340,26 +484,48 @@ def make_batches(scenario: Scenario, points: Sequence[ValidatedPoint], *, worker
     Returns
     -------
     list of BatchTask
-        Groups in order of their first point; points in plan order within a batch.
+        Points in plan order within a batch.
     """
-    limit = AGENTS_PER_BATCH if agents_per_batch is None else int(agents_per_batch)
-    groups: dict[bytes, list[ValidatedPoint]] = {}
+    counts: dict[Any, tuple[int, int]] = {}
     for p in points:
-        groups.setdefault(p.structure, []).append(p)
+        if p.packable:
+            counts[p.structure] = (counts.get(p.structure, (0, 0))[0] + 1, p.agents)
+    batcher = _Batcher(scenario, counts=counts, workers=workers, compare=compare, allow_unproven=allow_unproven,
+                       agents_per_batch=agents_per_batch)
+    batches = [b for p in points if (b := batcher.add(p.structure, p.task, packable=p.packable)) is not None]
+    return batches + list(batcher.rest())
 
-    def task(chunk: Sequence[ValidatedPoint], packed: bool) -> BatchTask:
-        tasks = tuple(p.task for p in chunk)
-        return BatchTask(scenario=scenario, points=tasks, packed=packed and len(tasks) > 1, compare=compare,
-                         allow_unproven=allow_unproven)
 
-    batches: list[BatchTask] = []
-    for group in groups.values():
-        if not group[0].packable:
-            batches.extend(task([p], False) for p in group)
+def plan_batches(scenario: Scenario, checked: CheckedPlan, *, workers: int, todo: Callable[[int], bool] | None = None,
+                 compare: bool = False, allow_unproven: bool = False,
+                 agents_per_batch: int | None = None) -> Iterator[BatchTask]:
+    """The batches of a checked plan, cut as the plan is read again (nothing per point is held but the pending batches).
+
+    Parameters
+    ----------
+    todo : callable, optional
+        ``todo(index)``: whether the point still needs its run (``--resume`` skips the rows it keeps).
+    compare, allow_unproven, agents_per_batch : as :func:`make_batches`
+    """
+    plan = checked.plan
+    per_structure = [0] * len(checked.structures)
+    for index, sid in enumerate(checked.ids):
+        if todo is None or todo(index):
+            per_structure[sid] += 1
+    counts = {sid: (count, checked.structures[sid].agents) for sid, count in enumerate(per_structure)
+              if checked.structures[sid].packable}
+    batcher = _Batcher(scenario, counts=counts, workers=workers, compare=compare, allow_unproven=allow_unproven,
+                       agents_per_batch=agents_per_batch)
+    for point in plan.iter_points():
+        if todo is not None and not todo(point.index):
             continue
-        size = _chunk_size(group, total=len(points), workers=workers, agents_per_batch=limit)
-        batches.extend(task(group[i : i + size], True) for i in range(0, len(group), size))
-    return batches
+        sid = checked.ids[point.index]
+        task = PointTask(index=point.index, key=(point.texts, point.seed), values=plan.values_of(point),
+                         labels=plan.labels_of(point))
+        batch = batcher.add(sid, task, packable=checked.structures[sid].packable)
+        if batch is not None:
+            yield batch
+    yield from batcher.rest()
 
 
 # ---------------------------------------------------------------- running ---
@@ -411,15 +577,16 @@ def run_batch(task: BatchTask, should_stop: Callable[[], str | None] | None = No
 class Executor(Protocol):
     """Runs batches and yields their rows as they complete.
 
-    :meth:`results` raises :class:`~consensus_mj.core.errors.Interrupted`
-    when its ``should_stop`` names a signal; :meth:`cancel` stops what is
-    still running or queued; :meth:`close` releases the executor (both may
-    be called more than once).
+    :meth:`results` takes the batches as an iterable (read as slots free
+    up: a plan's batches are cut while the first ones run) and raises
+    :class:`~consensus_mj.core.errors.Interrupted` when its ``should_stop``
+    names a signal; :meth:`cancel` stops what is still running or queued;
+    :meth:`close` releases the executor (both may be called more than once).
     """
 
     slots: int
 
-    def results(self, tasks: Sequence[BatchTask]) -> Iterator[BatchRows]: ...
+    def results(self, tasks: Iterable[BatchTask]) -> Iterator[BatchRows]: ...
 
     def cancel(self) -> None: ...
 
@@ -440,7 +607,7 @@ class InlineExecutor:
     def __init__(self, should_stop: Callable[[], str | None] | None = None) -> None:
         self.should_stop = should_stop
 
-    def results(self, tasks: Sequence[BatchTask]) -> Iterator[BatchRows]:
+    def results(self, tasks: Iterable[BatchTask]) -> Iterator[BatchRows]:
         for task in tasks:
             _poll(self.should_stop)
             yield run_batch(task, should_stop=self.should_stop)
@@ -455,11 +622,17 @@ class InlineExecutor:
 # A worker process's stop flag, set by the driver's ProcessExecutor.cancel (see _init_worker).
 _worker_stop: Any = None
 
+QUEUED_PER_SLOT = 1  # batches handed to a pool beyond the one each slot runs (the rest are cut as slots free up)
 
-def _init_worker(stop: Any) -> None:
-    """A worker process: SIGINT (a terminal's Ctrl-C reaches the process group) is the driver's; keep the stop flag."""
+
+def _init_worker(stop: Any, package: str) -> None:
+    """A worker process: SIGINT (a terminal's Ctrl-C reaches the process group) is the driver's; keep the stop flag.
+
+    ``package`` is where the driver imported this package from: the worker's must be the same one.
+    """
     global _worker_stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    check_package(package)
     _worker_stop = stop
 
 
@@ -471,35 +644,83 @@ def _run_in_worker(task: BatchTask) -> BatchRows:
     return run_batch(task, should_stop=_stop_requested)
 
 
+def _worker_ready() -> int:
+    """A no-op task: submitting one per slot starts every worker process before the first batch."""
+    return os.getpid()
+
+
+def _windowed(submit: Callable[[BatchTask], Any], tasks: Iterable[BatchTask], window: int, wait: Callable,
+              should_stop: Callable[[], str | None] | None, result: Callable[[Any], BatchRows]) -> Iterator[BatchRows]:
+    """Keep at most ``window`` tasks submitted; yield each one's rows as it completes, then submit the next."""
+    source = iter(tasks)
+    pending: set = set()
+
+    def refill() -> None:
+        while len(pending) < window:
+            task = next(source, None)
+            if task is None:
+                return
+            pending.add(submit(task))
+
+    refill()
+    while pending:
+        _poll(should_stop)
+        done = wait(pending)
+        pending.difference_update(done)
+        for future in done:
+            yield result(future)
+        refill()
+
+
 class ProcessExecutor:
     """Worker processes on this machine (``concurrent.futures.ProcessPoolExecutor``, forkserver or spawn).
 
-    :meth:`cancel` sets a flag the workers' simulation loops poll (a running
-    batch stops within 50 ms of simulated time) and drops the queued ones; no
-    process is killed.
+    The workers are started when the executor is made, from a background
+    thread (the driver goes on validating the plan meanwhile), by a
+    forkserver that imports :data:`~consensus_mj.sim.workers.PRELOAD` once
+    (:mod:`consensus_mj.sim.workers`); they persist for the whole
+    sweep, so the imports and the process start-up are paid once per worker,
+    and each worker's memos (certificates, compiled loops, team maps) serve
+    all of its batches. :meth:`cancel` sets a flag the workers' simulation
+    loops poll (a running batch stops within 50 ms of simulated time) and
+    drops the queued ones; no process is killed.
     """
 
     def __init__(self, workers: int, should_stop: Callable[[], str | None] | None = None) -> None:
-        methods = multiprocessing.get_all_start_methods()
-        context = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+        context = worker_context()  # forkserver preloading the package (sim/workers.py), else spawn
+        start_worker_server()  # (already running when the sweep command started it)
         self._stop = context.Event()
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                                           initargs=(self._stop,))
+                                           initargs=(self._stop, package_file()))
         self.slots = workers
         self.should_stop = should_stop
+        self._starter = threading.Thread(target=self._start_workers, name="sweep-workers", daemon=True)
+        self._starter.start()
 
-    def results(self, tasks: Sequence[BatchTask]) -> Iterator[BatchRows]:
-        pending = {self.pool.submit(_run_in_worker, task) for task in tasks}
-        while pending:
-            _poll(self.should_stop)
-            done, pending = cf.wait(pending, timeout=POLL_S, return_when=cf.FIRST_COMPLETED)
-            for future in done:
-                try:
-                    rows = future.result()
-                except BrokenProcessPool:
-                    _poll(self.should_stop)  # a signal to the process group ended the workers too: a stop, not a fault
-                    raise
-                yield rows
+    def _start_workers(self) -> None:
+        try:
+            for _ in range(self.slots):  # each submit starts a process while none is idle
+                self.pool.submit(_worker_ready)
+        except RuntimeError:  # shut down before they started (a bad plan): nothing to start
+            pass
+
+    def results(self, tasks: Iterable[BatchTask]) -> Iterator[BatchRows]:
+        def wait(pending: set) -> set:
+            return cf.wait(pending, timeout=POLL_S, return_when=cf.FIRST_COMPLETED)[0]
+
+        def result(future) -> BatchRows:
+            try:
+                return future.result()
+            except BrokenProcessPool:
+                _poll(self.should_stop)  # a signal to the process group ended the workers too: a stop, not a fault
+                raise
+
+        return _windowed(lambda task: self.pool.submit(_run_in_worker, task), tasks,
+                         self.slots * (1 + QUEUED_PER_SLOT), wait, self.should_stop, result)
+
+    def worker_pids(self) -> list[int]:
+        """The worker processes started so far (every slot's once started: they persist for the sweep)."""
+        return sorted(self.pool._processes or {})  # concurrent.futures keeps them by pid
 
     def cancel(self) -> None:
         self._stop.set()
@@ -531,18 +752,26 @@ class DaskExecutor:
         self.slots = max(1, sum(self.client.nthreads().values()))
         self._pending: set = set()
 
-    def results(self, tasks: Sequence[BatchTask]) -> Iterator[BatchRows]:
-        from distributed import wait
+    def results(self, tasks: Iterable[BatchTask]) -> Iterator[BatchRows]:
+        from distributed import wait as dask_wait
 
-        self._pending = {self.client.submit(run_batch, task, retries=self.retries, pure=False) for task in tasks}
-        while self._pending:
-            _poll(self.should_stop)
+        pending = self._pending = set()
+
+        def submit(task: BatchTask):
+            future = self.client.submit(run_batch, task, retries=self.retries, pure=False)
+            pending.add(future)
+            return future
+
+        def wait(waiting: set) -> set:
             try:
-                done, self._pending = wait(list(self._pending), timeout=POLL_S, return_when="FIRST_COMPLETED")
+                done = set(dask_wait(list(waiting), timeout=POLL_S, return_when="FIRST_COMPLETED").done)
             except TimeoutError:
-                continue
-            for future in done:
-                yield future.result()
+                return set()
+            pending.difference_update(done)
+            return done
+
+        # Two batches per thread of the cluster in flight: its scheduler balances them, the rest are cut meanwhile.
+        return _windowed(submit, tasks, 2 * self.slots, wait, self.should_stop, lambda future: future.result())
 
     def cancel(self) -> None:
         if self._pending:
@@ -574,7 +803,7 @@ def make_executor(*, workers: int | None = None, scheduler: str | None = None,
     return ProcessExecutor(count, should_stop) if count > 1 else InlineExecutor(should_stop)
 
 
-def run_batches(tasks: Sequence[BatchTask], executor: Executor, *,
+def run_batches(tasks: Iterable[BatchTask], executor: Executor, *,
                 on_batch: Callable[[BatchRows], None] | None = None) -> str | None:
     """Run ``tasks`` on ``executor``, calling ``on_batch`` with each batch's rows as it completes.
 

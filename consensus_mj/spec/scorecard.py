@@ -26,7 +26,7 @@ its two columns are ``law`` and ``disturbance``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,14 +126,15 @@ class ScorecardPlan(SweepPlan):
     def __len__(self) -> int:
         return len(self.cells) * len(self.seeds)
 
-    def points(self) -> list[SweepPoint]:
+    def iter_points(self) -> Iterator[SweepPoint]:
+        """The cells in table order, each with every seed (only the cells, not the product of laws and variants)."""
         laws, names = self.swept[0].values, self.swept[1].values
-        points: list[SweepPoint] = []
+        first = 0
         for law, name in self.cells:
             picks = (laws.index(law.value), names.index(name))
-            first = len(points)
-            points.extend(SweepPoint(first + j, (law.value, name), seed, picks) for j, seed in enumerate(self.seeds))
-        return points
+            for j, seed in enumerate(self.seeds):
+                yield SweepPoint(first + j, (law.value, name), seed, picks)
+            first += len(self.seeds)
 
     def values_of(self, point: SweepPoint) -> dict[str, Any]:
         law, name = point.values

@@ -1,0 +1,72 @@
+"""Where a sweep's local worker processes come from: a forkserver that imports the package once (standard library only).
+
+Each worker is forked from a server process that has imported
+:data:`PRELOAD` (numpy, scipy, MuJoCo and this package: about half a second
+of imports), so a worker starts in milliseconds with everything loaded, and
+the imports are paid once per sweep instead of once per worker.
+:func:`start_worker_server` starts that server early: the ``sweep`` command
+calls it before it imports anything heavy itself, so that the server's
+imports and the command's own run on the two cores at once. This module
+imports only the standard library, so calling it costs the command nothing.
+
+The server must import the modules the driver runs, not others of the same
+name: Python 3.11's forkserver imports its preload list with its own
+``sys.path``, whose first entry is the working directory (a checkout of
+another version there would be imported instead). The server is therefore
+started with ``PYTHONSAFEPATH`` (no working directory) and ``PYTHONPATH`` set
+to the driver's ``sys.path``, and each worker checks that its package is the
+driver's (:func:`check_package`).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+from multiprocessing.context import BaseContext
+
+__all__ = ["PRELOAD", "worker_context", "start_worker_server", "package_file", "check_package"]
+
+PRELOAD = ("consensus_mj.sim.sweep", "consensus_mj.plants.mujoco", "consensus_mj.control.compiled")
+
+
+def worker_context() -> BaseContext:
+    """The start method of worker processes: forkserver (with :data:`PRELOAD`) where available, else spawn."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(list(PRELOAD))  # read when the server starts (once per process)
+        return context
+    return multiprocessing.get_context("spawn")
+
+
+def start_worker_server() -> None:
+    """Start the forkserver now, importing :data:`PRELOAD` from the driver's ``sys.path``; no-op without forkserver."""
+    context = worker_context()
+    if context.get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
+
+    names = ("PYTHONSAFEPATH", "PYTHONPATH")
+    saved = {name: os.environ.get(name) for name in names}
+    os.environ["PYTHONSAFEPATH"] = "1"
+    os.environ["PYTHONPATH"] = os.pathsep.join(os.path.abspath(entry or os.curdir) for entry in sys.path)
+    try:
+        forkserver.ensure_running()  # spawns the server (if not running) with this environment, and returns
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def package_file() -> str:
+    """Where this process imported the package from."""
+    return os.path.abspath(sys.modules["consensus_mj"].__file__ or "")
+
+
+def check_package(expected: str) -> None:
+    """In a worker: the package is the driver's (``expected``: its :func:`package_file`), or RuntimeError."""
+    found = package_file()
+    if found != expected:
+        raise RuntimeError(f"a sweep worker imported consensus_mj from {found}, the driver from {expected}")
