@@ -157,3 +157,39 @@ def test_analyze_network_scans_the_margin_the_gate_uses():
     assert facts.delay_scan_limit_steps is not None and facts.delay_scan_limit_steps > margin
     gate_only = prepare(s.with_values({"network.delay": margin})).certificate.network
     assert gate_only is not None and not gate_only.delay_scanned and gate_only.delay_margin_steps == margin
+
+
+def _cycle_growth(run, cycle: float, first: float) -> float:
+    """The error's growth rate [1/s] between two samples at the same phase of the schedule's cycle.
+
+    ``log(|e(T)| / |e(first)|) / (T - first)``, ``T`` the last whole cycle:
+    within a cycle the norm is not the cycle map's (the modes differ), across
+    whole cycles it is, once the slower multipliers have died out.
+    """
+    norm = np.linalg.norm((run.x - run.x_ref[:, None, :]).reshape(len(run.t), -1), axis=1)
+    last = first + cycle * math.floor((run.t[-1] + 1e-9 - first) / cycle)
+    i0, i1 = (int(np.argmin(np.abs(run.t - t))) for t in (first, last))
+    assert abs(run.t[i0] - first) < 1e-9 and abs(run.t[i1] - last) < 1e-9 and last - first >= 3 * cycle
+    return math.log(norm[i1] / norm[i0]) / (run.t[i1] - run.t[i0])
+
+
+def test_a_run_at_the_delay_margin_decays_and_one_step_beyond_grows_at_the_predicted_rate():
+    """Gamma 12 (margin 2 steps): the runs at the margin and one step beyond, reference at rest, over 5 cycles of 20 s.
+
+    The multipliers of the cycle map after the dominant one are 0.17 (at the
+    margin) and 0.05 (beyond) of it per cycle, so after two cycles they bias
+    a fit over three cycles by well under 1 %; the tolerance is the issue's 5 %.
+    """
+    s = _still(_paper(**{"controller.gamma": 12.0, "duration": 100.0, "transient": 50.0, "recording.rate": 10.0,
+                         "metrics.divergence_limit": 1e6}), {"uniform": [0.0, 2.0]})
+    beyond = prepare(s.with_values({"network.delay": 3}), allow_unproven=True).certificate.network
+    assert beyond is not None and beyond.delay_margin_steps == 2  # delays 0 .. 3 checked: 3 is the first unstable
+    margin = beyond.delay_margin_steps
+    for delay, sign in ((margin, -1.0), (margin + 1, 1.0)):
+        p = prepare(s.with_values({"network.delay": delay}), allow_unproven=delay > margin)
+        predicted = p.certificate.network.growth_rate_per_s
+        run = execute(p)
+        assert run.status == "ok"
+        measured = _cycle_growth(run, 20.0, 40.0)
+        assert sign * measured > 0 and sign * predicted > 0, (delay, predicted, measured)
+        assert abs(measured - predicted) <= 0.05 * abs(predicted), (delay, predicted, measured)
