@@ -214,3 +214,43 @@ def test_the_noise_alone_gives_the_predicted_mean_square_tracking_error():
     standard_error = squares.std(ddof=1) / math.sqrt(len(squares)) / squares.mean()
     assert standard_error < 0.025
     assert abs(squares.mean() / predicted ** 2 - 1.0) <= 0.05, (squares.mean(), predicted ** 2, standard_error)
+
+
+@pytest.mark.slow
+def test_a_loss_sweep_packed_or_not_has_the_rows_of_the_single_runs(tmp_path):
+    """``--set network.loss=0,0.1,0.2`` over two seeds: one packed batch, one team a batch, and the single runs agree."""
+    from dataclasses import replace
+
+    from consensus_mj.io.sweepdir import run_sweep
+    from consensus_mj.io.sweepout import as_written
+    from consensus_mj.resources import scenarios_dir
+    from consensus_mj.sim.sweep import SweepRow, make_batches, validate_points
+    from consensus_mj.spec.points import plan_points
+
+    text = (scenarios_dir() / "paper-case2-dobc.toml").read_text().split("[regression]")[0]
+    text = text.replace('kind = "mujoco"', 'kind = "ideal"').replace("duration = 60.0 ", "duration = 3.0 ")
+    path = tmp_path / "lossy.toml"
+    path.write_text(text.replace("transient = 30.0", "transient = 1.5"))
+    scenario = load_scenario(path)
+    plan = plan_points("1-2", ["network.loss=0,0.1,0.2"])
+    points = validate_points(scenario, plan)
+    sizes = [(len(b.points), b.packed) for b in make_batches(scenario, points, workers=1)]
+    assert sizes == [(2, True), (4, True)]  # without impairments, and the lossy teams packed together
+    assert [len(b.points) for b in make_batches(scenario, points, workers=1, agents_per_batch=4)] == [1] * 6
+    packed = run_sweep(scenario, plan, out=tmp_path / "packed", workers=1)
+    alone = run_sweep(scenario, plan, out=tmp_path / "alone", workers=1, agents_per_batch=4)
+
+    def rows(found):
+        return [replace(row, wall_time_s=0.0) for row in found]
+
+    assert [(r.values, r.seed) for r in packed.rows] == [((v,), seed) for v in ("0", "0.1", "0.2") for seed in (1, 2)]
+    assert rows(packed.rows) == rows(alone.rows)
+    assert len({r.rms_after_transient for r in packed.rows}) == 6  # the loss rate and the seed both change the run
+    for row in packed.rows:
+        m = execute(prepare(scenario.with_values({"seed": row.seed, "network.loss": float(row.values[0])}))).metrics
+        expected = SweepRow(values=row.values, seed=row.seed, status=m.status, rms_after_transient=m.tracking.rms_after_transient,
+                            max_abs_after_transient=m.tracking.max_abs_after_transient,
+                            settling_time=m.tracking.settling_time,
+                            rms_estimation_error=m.disturbance.rms_estimation_error_after_transient,
+                            dobc_improvement=None, control_energy=m.control_energy)
+        assert rows([row]) == rows([as_written(expected)])
