@@ -333,6 +333,10 @@ def sweep(args, signals, argv: list[str]) -> int:
         _error(f"sweep interrupted by {outcome.interrupted_by}: {len(outcome.rows)} of {outcome.planned} rows written to "
                f"{outcome.directory / 'runs.csv'} (finish with --resume)")
         return signal_exit(outcome.interrupted_by)
+    if outcome.worker_lost:
+        _error(f"sweep stopped: {outcome.worker_lost}: {len(outcome.rows)} of {outcome.planned} rows written to "
+               f"{outcome.directory / 'runs.csv'} (finish with --resume)")
+        return 1
     _say(args, _sweep_line(outcome))
     return _record_worst(args, signals, argv, scenario, plan, outcome) if args.record_worst else 0
 
@@ -486,6 +490,10 @@ def scorecard(args, signals, argv: list[str]) -> int:
         _error(f"scorecard interrupted by {sweep_outcome.interrupted_by}: {len(sweep_outcome.rows)} of "
                f"{sweep_outcome.planned} runs in {sweep_outcome.directory / 'runs.csv'} (finish with --resume)")
         return signal_exit(sweep_outcome.interrupted_by)
+    if sweep_outcome is not None and sweep_outcome.worker_lost:
+        _error(f"scorecard stopped: {sweep_outcome.worker_lost}: {len(sweep_outcome.rows)} of {sweep_outcome.planned} "
+               f"runs in {sweep_outcome.directory / 'runs.csv'} (finish with --resume)")
+        return 1
     _say(args, markdown_table(outcome.rows))
     _say(args, f"wrote {outcome.directory / 'scorecard.csv'}" + (f", {outcome.figure}" if outcome.figure else ""))
     if outcome.figure_note:

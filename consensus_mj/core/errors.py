@@ -6,6 +6,7 @@ class                  exit   meaning
 :class:`BadInput`      2      a file, flag or argument is wrong; nothing was written
 :class:`MissingEnvironment`  2  an extra, GL or a scheduler is missing; checked before any work
 :class:`WriteFault`    1      a file could not be written; what was complete is kept
+:class:`WorkerLost`    1      a sweep's worker process died; the rows done are kept
 :class:`Interrupted`   130/143  SIGINT / SIGTERM: an orderly stop
 =====================  =====  ==============================================
 
@@ -15,7 +16,7 @@ Messages are one line: file (or flag) and key first, then what was expected.
 
 from __future__ import annotations
 
-__all__ = ["ConsensusError", "BadInput", "MissingEnvironment", "WriteFault", "Interrupted", "EXIT_CODES", "exit_code",
+__all__ = ["ConsensusError", "BadInput", "MissingEnvironment", "WriteFault", "WorkerLost", "Interrupted", "EXIT_CODES", "exit_code",
            "missing_package"]
 
 
@@ -45,6 +46,15 @@ def missing_package(what: str, package: str, extra: str) -> MissingEnvironment:
 
 class WriteFault(ConsensusError):
     """An output could not be written; outputs completed before it are kept."""
+
+    exit_code = 1
+
+
+class WorkerLost(ConsensusError):
+    """A sweep's worker process died (killed, out of memory) or a Dask scheduler gave a batch up (``KilledWorker``).
+
+    The sweep stops; the rows of the batches done are kept and ``--resume`` runs the rest.
+    """
 
     exit_code = 1
 

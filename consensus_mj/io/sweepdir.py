@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import BadInput, WriteFault
+from ..core.errors import BadInput, WorkerLost, WriteFault
 from ..sim import sweep as sweep_module
 from ..sim.sweep import CheckedPlan, Executor, SweepRow, check_plan, make_executor, plan_batches, run_batches
 from ..spec.points import SweepPlan, SweepPoint
@@ -85,6 +85,8 @@ class SweepOutcome:
         Rows kept from an earlier sweep (``resume``).
     interrupted_by : str or None
         ``"SIGINT"`` / ``"SIGTERM"`` when a signal stopped the batches.
+    worker_lost : str or None
+        What happened when a worker process died (or Dask gave a batch up) and stopped the batches.
     wall_time_s : float
         From the call to the end (validation, runs and files).
     summary : dict
@@ -99,6 +101,7 @@ class SweepOutcome:
     interrupted_by: str | None
     wall_time_s: float
     summary: dict[str, Any] = field(repr=False)
+    worker_lost: str | None = None
 
     @property
     def complete(self) -> bool:
@@ -370,9 +373,13 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
                          agents_per_batch=options.agents_per_batch)
     resumed = len(progress.rows)
     ran = time.perf_counter()
-    stopped = run_batches(tasks, executor, on_batch=progress.add)
+    lost = None
+    try:
+        stopped = run_batches(tasks, executor, on_batch=progress.add)
+    except WorkerLost as error:  # the rows of the batches done are in runs.csv: the summary says what is missing
+        stopped, lost = None, str(error)
     _logger.info("runs %.2f s (%d runs)", time.perf_counter() - ran, len(progress.rows) - resumed)
-    return _finish(scenario, plan, progress, info, resumed=resumed, stopped=stopped, started=started)
+    return _finish(scenario, plan, progress, info, resumed=resumed, stopped=stopped, started=started, lost=lost)
 
 
 def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: int, *,
@@ -403,16 +410,17 @@ def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: 
 
 
 def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict[str, Any], *, resumed: int,
-            stopped: str | None, started: float) -> SweepOutcome:
+            stopped: str | None, started: float, lost: str | None = None) -> SweepOutcome:
     """Write ``summary.json`` (``runs.csv`` is complete: it was written after each batch); the outcome."""
     rows = progress.ordered()
     data = summary(rows, plan.keys, compare=progress.compare)
     data.update({"scenario": scenario.name, "planned_runs": progress.planned, "complete": len(rows) == progress.planned,
-                 "interrupted_by": stopped, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
+                 "interrupted_by": stopped, "worker_lost": lost, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
                  "plant": info["overrides"].get("plant"), "compare": progress.compare, "provenance": info})
     write_json(progress.target / SUMMARY_JSON, data)
     return SweepOutcome(directory=progress.target, keys=plan.keys, rows=rows, planned=progress.planned, resumed=resumed,
-                        interrupted_by=stopped, wall_time_s=time.perf_counter() - started, summary=data)
+                        interrupted_by=stopped, wall_time_s=time.perf_counter() - started, summary=data,
+                        worker_lost=lost)
 
 
 # ------------------------------------------------------------ worst point ---

@@ -48,15 +48,15 @@ from typing import Any, Protocol
 
 from ..control.compiled import DENSE_MAX_AGENTS
 from ..core.enums import LawKind, PlantKind, RunStatus
-from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment
+from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment, WorkerLost
 from ..spec.points import SweepPlan, SweepPoint, point_scenario, value_text
 from ..spec.scenario import ScenarioError
-from ..spec.schema import Scenario
+from ..spec.schema import Scenario, one_line
 from ..spec.setup import realize
 from .pipeline import Prepared, batch_key, execute, execute_batch, prepare_setup, require_observer
 from .proof import Unproven, law_kind
 from .results import RunMetrics, RunResult, rms_ratio
-from .workers import PRELOAD, check_package, package_file, start_worker_server, worker_context
+from .workers import PRELOAD, check_package, exit_with, package_file, start_worker_server, worker_context
 
 log = logging.getLogger(__name__)
 
@@ -625,15 +625,26 @@ _worker_stop: Any = None
 QUEUED_PER_SLOT = 1  # batches handed to a pool beyond the one each slot runs (the rest are cut as slots free up)
 
 
-def _init_worker(stop: Any, package: str) -> None:
+def _init_worker(stop: Any, package: str, driver: int) -> None:
     """A worker process: SIGINT (a terminal's Ctrl-C reaches the process group) is the driver's; keep the stop flag.
 
-    ``package`` is where the driver imported this package from: the worker's must be the same one.
+    ``package`` is where the driver imported this package from: the worker's must be the same one. The
+    worker exits when the ``driver`` process is gone (:func:`~consensus_mj.sim.workers.exit_with`).
     """
     global _worker_stop
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     check_package(package)
+    exit_with(driver)
     _worker_stop = stop
+
+
+def _ending(exitcode: int) -> str:
+    if exitcode < 0:
+        try:
+            return f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit status {exitcode}"
 
 
 def _stop_requested() -> str | None:
@@ -691,7 +702,7 @@ class ProcessExecutor:
         start_worker_server()  # (already running when the sweep command started it)
         self._stop = context.Event()
         self.pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                                           initargs=(self._stop, package_file()))
+                                           initargs=(self._stop, package_file(), os.getpid()))
         self.slots = workers
         self.should_stop = should_stop
         self._starter = threading.Thread(target=self._start_workers, name="sweep-workers", daemon=True)
@@ -713,10 +724,16 @@ class ProcessExecutor:
                 return future.result()
             except BrokenProcessPool:
                 _poll(self.should_stop)  # a signal to the process group ended the workers too: a stop, not a fault
-                raise
+                raise WorkerLost(f"a worker process died while it ran a batch ({self._deaths()})") from None
 
         return _windowed(lambda task: self.pool.submit(_run_in_worker, task), tasks,
                          self.slots * (1 + QUEUED_PER_SLOT), wait, self.should_stop, result)
+
+    def _deaths(self) -> str:
+        """How the pool's dead workers ended (their exit codes; a negative one is the signal that killed it)."""
+        codes = [f"pid {p.pid}: {_ending(p.exitcode)}" for p in list((self.pool._processes or {}).values())
+                 if p.exitcode is not None]
+        return "; ".join(codes) or "killed or out of memory"
 
     def worker_pids(self) -> list[int]:
         """The worker processes started so far (every slot's once started: they persist for the sweep)."""
@@ -771,7 +788,7 @@ class DaskExecutor:
             return done
 
         # Two batches per thread of the cluster in flight: its scheduler balances them, the rest are cut meanwhile.
-        return _windowed(submit, tasks, 2 * self.slots, wait, self.should_stop, lambda future: future.result())
+        return _windowed(submit, tasks, 2 * self.slots, wait, self.should_stop, _dask_result)
 
     def cancel(self) -> None:
         if self._pending:
@@ -780,6 +797,16 @@ class DaskExecutor:
 
     def close(self) -> None:
         self.client.close()
+
+
+def _dask_result(future) -> BatchRows:
+    """A batch's rows; a batch the scheduler gave up (its workers died once too often) is a lost worker."""
+    try:
+        return future.result()
+    except Exception as error:
+        if type(error).__name__ != "KilledWorker":  # distributed's, raised when allowed-failures are spent
+            raise
+        raise WorkerLost(f"the Dask scheduler gave a batch up after its workers died ({one_line(str(error))})") from None
 
 
 def make_executor(*, workers: int | None = None, scheduler: str | None = None,

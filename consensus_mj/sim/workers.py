@@ -20,12 +20,16 @@ driver's (:func:`check_package`).
 
 from __future__ import annotations
 
+import errno
 import multiprocessing
 import os
+import select
 import sys
+import threading
+import time
 from multiprocessing.context import BaseContext
 
-__all__ = ["PRELOAD", "worker_context", "start_worker_server", "package_file", "check_package"]
+__all__ = ["PRELOAD", "worker_context", "start_worker_server", "package_file", "check_package", "exit_with"]
 
 PRELOAD = ("consensus_mj.sim.sweep", "consensus_mj.plants.mujoco", "consensus_mj.control.compiled")
 
@@ -70,3 +74,35 @@ def check_package(expected: str) -> None:
     found = package_file()
     if found != expected:
         raise RuntimeError(f"a sweep worker imported consensus_mj from {found}, the driver from {expected}")
+
+
+def exit_with(driver: int) -> None:
+    """In a worker: exit as soon as the ``driver`` process is gone (a daemon thread waits on it).
+
+    A driver killed by SIGKILL cannot stop its workers, and a worker forked
+    by the forkserver is not its child: it would live on, computing a batch
+    nobody reads. The thread waits on a pidfd of the driver (Linux); where
+    there is none it looks every second.
+    """
+    threading.Thread(target=_wait_then_exit, args=(driver,), name="driver-watch", daemon=True).start()
+
+
+def _wait_then_exit(driver: int) -> None:
+    try:
+        fd = os.pidfd_open(driver)
+    except ProcessLookupError:  # gone already
+        os._exit(1)
+    except (AttributeError, OSError):  # no pidfd here: look every second
+        while _alive(driver):
+            time.sleep(1.0)
+        os._exit(1)
+    select.select([fd], [], [])  # readable when the driver has exited
+    os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError as error:
+        return error.errno == errno.EPERM  # exists, someone else's
+    return True

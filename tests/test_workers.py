@@ -1,0 +1,135 @@
+"""Worker loss costs time, not rows: real worker processes killed mid-sweep, and a sweep killed under its workers.
+
+The conditions waited on are files and processes (``runs.csv`` rows, ``/proc``), never durations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from consensus_mj import load_scenario
+from consensus_mj.io.sweepdir import run_sweep
+from consensus_mj.spec.points import plan_points
+from test_sweep import rows_of, short, wait_until, without_wall
+
+
+def _children(pid: int) -> list[int]:
+    """Live child processes of ``pid`` (zombies are dead: their exit is only not reaped yet)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:  # gone meanwhile
+            continue
+        fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, ...
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _forkserver_workers(driver: int) -> tuple[int, list[int]]:
+    """The forkserver a driver started and the sweep workers it forked (``(0, [])`` before it exists)."""
+    for child in _children(driver):
+        try:
+            command = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"multiprocessing.forkserver" in command:
+            return child, _children(child)
+    return 0, []
+
+
+def _data_rows(path: Path) -> int:
+    try:
+        return max(0, len(path.read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
+def test_a_local_worker_killed_mid_sweep_keeps_the_rows_done_and_resume_finishes(tmp_path):
+    """SIGKILL of one worker process after the first batch: the sweep stops with the rows done, marked incomplete."""
+    scenario = load_scenario(short(tmp_path, duration=2.0))
+    plan = plan_points("1-24")
+    killed: list[int] = []
+
+    def kill_a_worker(done: int, planned: int) -> None:
+        if done and not killed:
+            _, workers = _forkserver_workers(os.getpid())
+            assert workers, "no worker process found"
+            os.kill(workers[0], signal.SIGKILL)
+            killed.append(workers[0])
+
+    out = tmp_path / "sw"
+    cut = run_sweep(scenario, plan, out=out, workers=2, agents_per_batch=8, on_progress=kill_a_worker)
+    assert killed and cut.worker_lost is not None and "killed by SIGKILL" in cut.worker_lost, cut.worker_lost
+    assert cut.interrupted_by is None and not cut.complete and 0 < len(cut.rows) < 24
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False and summary["worker_lost"] == cut.worker_lost
+    assert len(rows_of(out / "runs.csv")) == len(cut.rows)  # every row done is in runs.csv
+    resumed = run_sweep(scenario, plan, out=out, workers=2, agents_per_batch=8, resume=True)
+    whole = run_sweep(scenario, plan, out=tmp_path / "whole", workers=1)
+    assert resumed.complete and resumed.resumed == len(cut.rows) and resumed.worker_lost is None
+    assert without_wall(rows_of(out / "runs.csv")) == without_wall(rows_of(tmp_path / "whole" / "runs.csv"))
+    assert whole.complete
+
+
+@pytest.mark.slow
+def test_the_command_says_in_one_line_how_to_resume_after_a_worker_died(tmp_path):
+    path = short(tmp_path, plant="mujoco", duration=10.0)
+    out = tmp_path / "sw"
+    sweep = subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-2000",
+                              "--workers", "2", "--out", str(out), "-q"],
+                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: _data_rows(out / "runs.csv") > 0 or sweep.poll() is not None, timeout=120, what="a row")
+        assert sweep.poll() is None, sweep.communicate()
+        _, workers = _forkserver_workers(sweep.pid)
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = sweep.communicate(timeout=120)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+    assert sweep.returncode == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "a worker process died" in lines[0] and "killed by SIGKILL" in lines[0], err
+    assert "of 2000 rows written to" in lines[0] and lines[0].endswith("(finish with --resume)"), err
+    assert json.loads((out / "summary.json").read_text())["complete"] is False
+    assert 0 < len(rows_of(out / "runs.csv")) < 2000
+
+
+def test_the_workers_exit_when_the_sweep_is_killed(tmp_path):
+    """SIGKILL of the sweep's own process leaves no forkserver and no worker computing for nobody."""
+    path = short(tmp_path, plant="mujoco", duration=10.0)
+    out = tmp_path / "sw"
+    sweep = subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-2000",
+                              "--workers", "2", "--out", str(out), "-q"],
+                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_until(lambda: len(_forkserver_workers(sweep.pid)[1]) == 2 or sweep.poll() is not None, timeout=120,
+                   what="two workers")
+        server, workers = _forkserver_workers(sweep.pid)
+        assert sweep.poll() is None and server and len(workers) == 2
+        sweep.kill()
+        sweep.wait(timeout=30)
+        wait_until(lambda: not any(_alive(pid) for pid in (server, *workers)), timeout=30,
+                   what="the forkserver and the workers to exit")
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
