@@ -133,3 +133,41 @@ def test_the_workers_exit_when_the_sweep_is_killed(tmp_path):
     finally:
         if sweep.poll() is None:
             sweep.kill()
+
+
+@pytest.mark.slow
+def test_a_batch_dask_gives_up_is_a_lost_worker_with_the_rows_done_kept(tmp_path):
+    """Every worker that takes the batch is killed: once Dask's allowed failures and our retries are spent,
+    the scheduler raises KilledWorker; the sweep stops like a lost local worker (rows kept, incomplete)."""
+    distributed = pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    import dask
+    import threading
+
+    scenario = load_scenario(short(tmp_path, plant="mujoco", duration=30.0))
+    out, result = tmp_path / "dask", {}
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                     dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        def sweep() -> None:
+            try:
+                result["outcome"] = run_sweep(scenario, plan_points("1-64"), out=out, scheduler=cluster.scheduler_address,
+                                              agents_per_batch=8)
+            except BaseException as error:  # noqa: BLE001 - reported by the test thread
+                result["error"] = error
+
+        thread = threading.Thread(target=sweep)
+        thread.start()
+        wait_until(lambda: _data_rows(out / "runs.csv") > 0 or not thread.is_alive(), timeout=120, what="a row")
+        while thread.is_alive():  # kill whoever runs a batch, until the scheduler gives one up
+            busy = [address for address, tasks in client.processing().items() if tasks]
+            if busy:
+                try:
+                    os.kill(client.run(os.getpid, workers=busy[:1])[busy[0]], signal.SIGKILL)
+                except (OSError, KeyError, distributed.comm.core.CommClosedError):
+                    pass  # that worker is already gone
+            thread.join(timeout=0.05)
+    assert "error" not in result, result.get("error")
+    outcome = result["outcome"]
+    assert outcome.worker_lost is not None and "the Dask scheduler gave a batch up" in outcome.worker_lost
+    assert not outcome.complete and 0 < len(outcome.rows) == len(rows_of(out / "runs.csv"))
+    assert json.loads((out / "summary.json").read_text())["complete"] is False
