@@ -50,13 +50,14 @@ def _stdout_failure() -> str | None:
     return None if error is None else f"stdout: cannot write ({error.strerror or error}); the outputs were written"
 
 
-def _bar(args, total: int, label: str, unit: str = "step"):
-    """A tqdm bar on stderr when it is a terminal (and not -q), else None."""
+def _bar(args, total: int, label: str, unit: str = "step", *, delay: float = 0.0):
+    """A tqdm bar on stderr when it is a terminal (and not -q), else None; drawn once ``delay`` seconds have passed."""
     if args.quiet or not sys.stderr.isatty():
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True)
+    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True,
+                delay=delay)
 
 
 def _render_options(args) -> tuple[tuple[int, int], float]:
@@ -315,9 +316,19 @@ def sweep(args, signals, argv: list[str]) -> int:
     with signals.interruptible():
         scenario = load_scenario(args.scenario)
         plan = plan_points(args.seeds if args.seeds is not None else str(scenario.seed), args.set, plant=args.plant)
-    bar = _bar(args, len(plan), str(scenario.name), unit="run")
+    checking = _bar(args, len(plan), f"{scenario.name}: checking", unit="point", delay=1.0)  # long plans only
+    bar = None
+
+    def checked(done: int, planned: int) -> None:
+        if checking is not None:
+            checking.update(done - checking.n)
 
     def progress(done: int, planned: int) -> None:
+        nonlocal bar
+        if checking is not None:
+            checking.close()
+        if bar is None:
+            bar = _bar(args, len(plan), str(scenario.name), unit="run")
         if bar is not None:
             bar.update(done - bar.n)
 
@@ -325,10 +336,12 @@ def sweep(args, signals, argv: list[str]) -> int:
         outcome = run_sweep(scenario, plan, out=args.out, workers=args.workers, scheduler=args.scheduler,
                             resume=args.resume, force=args.force, compare=args.compare,
                             allow_unproven=args.allow_unproven, argv=argv, should_stop=signals.pending,
-                            interruptible=signals.interruptible, on_progress=progress, log=lambda t: _say(args, t))
+                            interruptible=signals.interruptible, on_progress=progress, on_check=checked,
+                            log=lambda t: _say(args, t))
     finally:
-        if bar is not None:
-            bar.close()
+        for shown in (checking, bar):
+            if shown is not None:
+                shown.close()
     if outcome.interrupted_by:
         _error(f"sweep interrupted by {outcome.interrupted_by}: {len(outcome.rows)} of {outcome.planned} rows written to "
                f"{outcome.directory / 'runs.csv'} (finish with --resume)")

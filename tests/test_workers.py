@@ -171,3 +171,55 @@ def test_a_batch_dask_gives_up_is_a_lost_worker_with_the_rows_done_kept(tmp_path
     assert outcome.worker_lost is not None and "the Dask scheduler gave a batch up" in outcome.worker_lost
     assert not outcome.complete and 0 < len(outcome.rows) == len(rows_of(out / "runs.csv"))
     assert json.loads((out / "summary.json").read_text())["complete"] is False
+
+
+def _rss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
+
+
+def test_a_plan_of_a_million_points_is_checked_in_constant_memory_with_a_bar_on_the_terminal(tmp_path):
+    """--seeds 1-999999: a 'checking' bar appears on the terminal past a second; memory stays flat; SIGINT stops it."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    main_fd, child_fd = pty.openpty()
+    fcntl.ioctl(child_fd, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # a terminal 120 columns wide
+    out = tmp_path / "sw"
+    sweep = subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(short(tmp_path)), "--seeds", "1-999999",
+                              "--workers", "1", "--out", str(out)],
+                             cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=child_fd)
+    os.close(child_fd)
+    seen = bytearray()
+
+    def bar_at(points: int) -> bool:  # the bar has shown at least ``points`` checked
+        import re
+        import select
+
+        while select.select([main_fd], [], [], 0.05)[0]:
+            try:
+                seen.extend(os.read(main_fd, 65536))
+            except OSError:
+                break
+        scale = {b"": 1, b"k": 1e3, b"M": 1e6}  # tqdm's unit_scale: "46.8k/1.00M"
+        counts = [float(n) * scale[k] for n, k in re.findall(rb"checking: +[0-9]+%\|[^|]*\| *([0-9.]+)([kM]?)/1\.00M", seen)]
+        return (counts and max(counts) >= points) or sweep.poll() is not None
+
+    try:
+        wait_until(lambda: bar_at(2_000), timeout=120, what="the checking bar")
+        first = _rss_mib(sweep.pid)
+        wait_until(lambda: bar_at(40_000), timeout=300, what="38 000 more points checked")
+        grown = _rss_mib(sweep.pid) - first
+        sweep.send_signal(signal.SIGINT)
+        sweep.wait(timeout=60)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+        os.close(main_fd)
+    assert sweep.returncode == 130, bytes(seen)[-400:]
+    assert grown < 8, f"resident memory grew by {grown:.1f} MiB over 38 000 points"  # 474 bytes a point held: 17 MiB
+    assert not out.exists()  # a stop while checking writes nothing

@@ -259,6 +259,7 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
               agents_per_batch: int | None = None, should_stop: Callable[[], str | None] | None = None,
               interruptible: Callable[[], AbstractContextManager[Any]] | None = None,
               on_progress: Callable[[int, int], None] | None = None,
+              on_check: Callable[[int, int], None] | None = None,
               log: Callable[[str], None] | None = None) -> SweepOutcome:
     """Run the sweep ``plan`` of ``scenario`` into a sweep directory (module docstring).
 
@@ -294,6 +295,8 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
         A context manager entered around the validation (start-up: a signal raises there).
     on_progress : callable, optional
         ``on_progress(rows done, planned)`` at the start and after each batch.
+    on_check : callable, optional
+        ``on_check(points checked, planned)`` while the plan is validated (before anything is written).
     log : callable, optional
         Receives one-line notes (what runs where).
 
@@ -313,7 +316,8 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
     with (interruptible or contextlib.nullcontext)():
         checked, executor = _check_and_start(scenario, plan, target, workers=workers, scheduler=scheduler,
                                              resume=resume, force=force, compare=compare,
-                                             allow_unproven=allow_unproven, should_stop=should_stop)
+                                             allow_unproven=allow_unproven, should_stop=should_stop,
+                                             on_check=on_check)
     options = _Options(resume=resume, force=force, compare=compare, allow_unproven=allow_unproven, argv=argv,
                        agents_per_batch=agents_per_batch if agents_per_batch is not None else sweep_module.AGENTS_PER_BATCH,
                        scheduler=scheduler)
@@ -330,12 +334,16 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
 
 def _check_and_start(scenario: Scenario, plan: SweepPlan, target: Path, *, workers: int | None, scheduler: str | None,
                      resume: bool, force: bool, compare: bool, allow_unproven: bool,
-                     should_stop: Callable[[], str | None] | None) -> tuple[CheckedPlan, Executor]:
+                     should_stop: Callable[[], str | None] | None,
+                     on_check: Callable[[int, int], None] | None = None) -> tuple[CheckedPlan, Executor]:
     """Check the plan and the target while local workers start; then connect a Dask scheduler (nothing written)."""
     # Local workers start now (a forkserver imports the package once), while this process checks the plan.
     executor = None if scheduler else make_executor(workers=workers, should_stop=should_stop)
     try:
-        checked = check_plan(scenario, plan, compare=compare, allow_unproven=allow_unproven, should_stop=should_stop)
+        began = time.perf_counter()
+        checked = check_plan(scenario, plan, compare=compare, allow_unproven=allow_unproven, should_stop=should_stop,
+                             on_check=on_check)
+        _logger.info("validation and gate of %d points %.2f s", len(checked), time.perf_counter() - began)
         _refuse_target(target, resume=resume, force=force)
         if executor is None:
             executor = make_executor(workers=workers, scheduler=scheduler, should_stop=should_stop)

@@ -72,6 +72,7 @@ AGENTS_PER_BATCH = 512  # a packed run costs least per agent-step around 128-256
 MIN_AGENTS_PER_BATCH = 128  # smaller packed models cost more per run (per-step Python; 64 agents: +40 %)
 MIN_ROUNDS = 2  # with several workers, batches of at least two rounds: a worker that falls behind takes fewer
 PACK_MAX_AGENTS = DENSE_MAX_AGENTS  # teams up to this size are packed (their controller is the stacked dense one)
+CHECK_REPORT_EVERY = 200  # points between two calls of check_plan's on_check (about 30 ms of checking)
 POLL_S = 0.2  # how often a waiting driver looks at should_stop
 
 # A row's identity in runs.csv: the swept values as written, and the seed.
@@ -352,8 +353,11 @@ class CheckedPlan:
 
 
 def check_plan(scenario: Scenario, plan: SweepPlan, *, compare: bool = False, allow_unproven: bool = False,
-               should_stop: Callable[[], str | None] | None = None) -> CheckedPlan:
+               should_stop: Callable[[], str | None] | None = None,
+               on_check: Callable[[int, int], None] | None = None) -> CheckedPlan:
     """:func:`validate_points` streamed: every point validated, realized and gated, one number kept per point.
+
+    ``on_check(points checked, planned)`` is called every :data:`CHECK_REPORT_EVERY` points and at the end.
 
     Raises
     ------
@@ -362,8 +366,11 @@ def check_plan(scenario: Scenario, plan: SweepPlan, *, compare: bool = False, al
     """
     structures: dict[tuple[bytes, int, bool], int] = {}
     ids = array("I")
+    planned = len(plan)
     for p in _checked(scenario, plan, compare=compare, allow_unproven=allow_unproven, should_stop=should_stop):
         ids.append(structures.setdefault((p.structure, p.agents, p.packable), len(structures)))
+        if on_check is not None and (len(ids) % CHECK_REPORT_EVERY == 0 or len(ids) == planned):
+            on_check(len(ids), planned)
     return CheckedPlan(plan=plan, structures=tuple(Structure(*key) for key in structures), ids=ids)
 
 
