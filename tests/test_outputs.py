@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 
 from consensus_mj.io.rundir import check_target, lock_name
-from consensus_mj.io.sweepdir import sweep_lock
 
 
 def _cli(cwd: Path, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -155,7 +154,6 @@ sys.stdin.read()
 def test_run_and_sweep_directories_share_one_lock(tmp_path, holder, command):
     """A run refuses a directory a sweep is writing and the other way round (the same lock file, held by another process)."""
     target = tmp_path / "same"
-    assert sweep_lock(target) == lock_name(target)
     with subprocess.Popen([sys.executable, "-c", HOLD, str(target), holder], stdin=subprocess.PIPE,
                           stdout=subprocess.PIPE, text=True) as other:
         assert other.stdout is not None and other.stdout.readline() == "locked\n"

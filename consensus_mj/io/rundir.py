@@ -54,8 +54,8 @@ def lock_name(target: Path) -> Path:
     return target.parent / f".{target.name}.lock"
 
 
-def lock_directory(target: Path, lock: Path | None = None, *, writer: str) -> int:
-    """Create ``lock``'s directory and hold an exclusive ``flock`` on it; returns the descriptor.
+def lock_directory(target: Path, *, writer: str) -> int:
+    """Create the directory of ``target``'s lock (:func:`lock_name`) and hold an exclusive ``flock`` on it; the descriptor.
 
     Raises
     ------
@@ -64,7 +64,7 @@ def lock_directory(target: Path, lock: Path | None = None, *, writer: str) -> in
     WriteFault
         The directory or lock file cannot be made: one line naming ``target``.
     """
-    lock = lock_name(target) if lock is None else lock
+    lock = lock_name(target)
     try:
         make_directories(lock.parent)
         fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)

@@ -52,7 +52,7 @@ from .rundir import lock_directory
 from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary
 
 __all__ = ["SweepRefused", "SweepOutcome", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
-           "sweep_lock", "RUNS_CSV", "SUMMARY_JSON"]
+           "RUNS_CSV", "SUMMARY_JSON"]
 
 _logger = logging.getLogger(__name__)
 
@@ -117,11 +117,6 @@ class SweepOutcome:
     def failed(self) -> int:
         """Rows whose run did not end ``ok``."""
         return int(self.summary["overall"]["failed"])
-
-
-def sweep_lock(target: Path) -> Path:
-    """The lock of a sweep directory: ``.<name>.lock`` beside it, the lock a run into the same directory takes."""
-    return target.parent / f".{target.name}.lock"
 
 
 def default_sweep_dir(scenario: Scenario) -> Path:
@@ -322,7 +317,7 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
                        agents_per_batch=agents_per_batch if agents_per_batch is not None else sweep_module.AGENTS_PER_BATCH,
                        scheduler=scheduler)
     try:
-        lock = lock_directory(target, sweep_lock(target), writer="sweep")
+        lock = lock_directory(target, writer="sweep")  # rundir.lock_name: the lock a run takes too
         try:
             return _sweep_locked(target, scenario, checked, executor, options, started=started,
                                  on_progress=on_progress, log=log)
