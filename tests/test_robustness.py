@@ -173,3 +173,26 @@ def test_a_run_with_a_full_stdout_still_writes_its_directory(tmp_path):
                               cwd=tmp_path, timeout=120)
     assert proc.returncode == 1 and proc.stderr.count("\n") == 1 and "the outputs were written" in proc.stderr
     assert {p.name for p in (tmp_path / "out").iterdir()} == {"metrics.json", "trajectory.npz", "scenario.toml"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["sweep", "paper-case2-dobc", "--set", "recording.rate=1e-17"], "--set recording.rate=1e-17: expected the control rate"),
+    (["sweep", "paper-case2-dobc", "--set", "recording.rate=1e-300"], "--set recording.rate=1e-300: expected the control rate"),
+    (["sweep", "paper-case2-dobc", "--set", "name=1979-05-27"], "--set name=1979-05-27: expected a string, got a date or time"),
+    (["sweep", "paper-case2-dobc", "--set", "initial.positions=" + "[" * 400 + "]" * 400],
+     "initial.positions[0][0][0][0]: expected tables and arrays nested at most 6 deep"),
+    (["run", "paper-case2-dobc", "--connect", "rerun+http://a\nb"], "argument --connect: expected a viewer URL"),
+    (["run", "paper-case2-dobc", "--duration", "1e300"], "--duration: expected a number <= 1e6, got 1e+300"),
+    (["sweep", "paper-case2-dobc", "--seeds", "1-99999999999999999999"], "--seeds"),
+])
+def test_numbers_strings_and_nesting_at_the_edges_are_one_line_and_exit_2(tmp_path, capsys, monkeypatch, args, message):
+    """Each once ended in a traceback (OverflowError, a JSON TypeError, RecursionError) or a two-line warning."""
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = main([*args, "--out", str(tmp_path / "out")])
+    except SystemExit as stop:  # argparse's own refusals (a flag's type)
+        code = stop.code
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert list(tmp_path.iterdir()) == []  # nothing written, not even the output directory
