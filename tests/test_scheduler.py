@@ -75,3 +75,13 @@ def test_a_closed_port_is_a_missing_environment_at_once():
     with pytest.raises(MissingEnvironment, match="cannot connect"):
         connect(f"tcp://127.0.0.1:{port}", timeout=2.0)
     assert time.monotonic() - started < 2.0
+
+
+def test_an_unresolvable_host_is_one_line_and_nothing_is_written(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    out = tmp_path / "sweep"
+    code = main(["sweep", "paper-case2-dobc", "--seeds", "1", "--plant", "ideal", "--scheduler",
+                 "tcp://no-such-host.invalid:8786", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "cannot connect to tcp://no-such-host.invalid:8786" in err, err
+    assert list(tmp_path.iterdir()) == []
