@@ -241,7 +241,7 @@ def test_a_loss_sweep_packed_or_not_has_the_rows_of_the_single_runs(tmp_path):
     alone = run_sweep(scenario, plan, out=tmp_path / "alone", workers=1, agents_per_batch=4)
 
     def rows(found):
-        return [replace(row, wall_time_s=0.0) for row in found]
+        return [replace(row, wall_time_share_s=0.0) for row in found]
 
     assert [(r.values, r.seed) for r in packed.rows] == [((v,), seed) for v in ("0", "0.1", "0.2") for seed in (1, 2)]
     assert rows(packed.rows) == rows(alone.rows)

@@ -147,7 +147,7 @@ def test_a_sweep_directory_is_plotted_and_a_foreign_one_refused(tmp_path):
     pytest.importorskip("matplotlib")
     sweep = tmp_path / "sweep"
     sweep.mkdir()
-    (sweep / "runs.csv").write_text("controller.gamma,seed,status,rms_after_transient,wall_time_s\n"
+    (sweep / "runs.csv").write_text("controller.gamma,seed,status,rms_after_transient,wall_time_share_s\n"
                                     "1.0,1,ok,0.1,0.2\n1.0,2,ok,0.12,0.2\n2.0,1,ok,0.2,0.3\n2.0,2,diverged,,0.3\n")
     assert plot_run_dir(sweep, quiet=True) == 0
     assert {p.name for p in (sweep / "figures").iterdir()} == {"hist_rms_after_transient.png",

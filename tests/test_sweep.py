@@ -52,7 +52,7 @@ def rows_of(path: Path) -> list[dict]:
 
 def without_wall(rows):
     """Rows (dicts or SweepRows) without their wall time, the one column that differs between equal runs."""
-    return [{k: v for k, v in r.items() if k != "wall_time_s"} if isinstance(r, dict) else replace(r, wall_time_s=0.0)
+    return [{k: v for k, v in r.items() if k != "wall_time_share_s"} if isinstance(r, dict) else replace(r, wall_time_share_s=0.0)
             for r in rows]
 
 

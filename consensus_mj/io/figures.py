@@ -307,11 +307,11 @@ def plot_sweep_dir(sweep_dir: Path, out: Path | None = None, *, quiet: bool = Fa
     sweep_dir = Path(sweep_dir)
     out = Path(out) if out is not None else sweep_dir / "figures"
     header, rows = read_runs_csv(sweep_dir / "runs.csv")
-    # Columns: the swept keys, seed, status, the metrics, wall_time_s (io/sweepout.columns).
+    # Columns: the swept keys, seed, status, the metrics, wall_time_share_s (io/sweepout.columns).
     if "seed" not in header or "status" not in header:
         raise UnreadableRun(f"{sweep_dir / 'runs.csv'}: not a consensus-mj sweep (no seed and status columns)")
     keys = header[: header.index("seed")]
-    metrics = [c for c in header[header.index("status") + 1 :] if c != "wall_time_s"]
+    metrics = [c for c in header[header.index("status") + 1 :] if c != "wall_time_share_s"]
     ok = [r for r in rows if r.get("status") == RunStatus.OK]
     bounds = _bounds(sweep_dir)
     _mkdir(out)

@@ -2,7 +2,7 @@
 
 ``runs.csv`` has the columns :func:`columns`: the swept keys, ``seed``,
 ``status``, the metrics (:data:`~consensus_mj.sim.sweep.METRICS`),
-``dobc_improvement`` with ``--compare``, ``wall_time_s``. Metrics are written
+``dobc_improvement`` with ``--compare``, ``wall_time_share_s``. Metrics are written
 with :data:`METRIC_DIGITS` significant digits, wall times with
 :data:`WALL_DIGITS`; an undefined value is an empty cell. :func:`as_written`
 rounds a row the same way, so rows kept in memory and rows read back by
@@ -42,8 +42,8 @@ def metric_columns(compare: bool) -> list[str]:
 
 
 def columns(keys: Sequence[str], compare: bool) -> list[str]:
-    """The header of ``runs.csv``: swept keys, ``seed``, ``status``, metrics, ``wall_time_s``."""
-    return [*keys, "seed", "status", *metric_columns(compare), "wall_time_s"]
+    """The header of ``runs.csv``: swept keys, ``seed``, ``status``, metrics, ``wall_time_share_s``."""
+    return [*keys, "seed", "status", *metric_columns(compare), "wall_time_share_s"]
 
 
 def _rounded(value: float | None, digits: int) -> float | None:
@@ -57,11 +57,11 @@ def as_written(row: SweepRow) -> SweepRow:
     def metric(name: str) -> float | None:
         return _rounded(row.metric(name), METRIC_DIGITS)
 
-    wall = _rounded(row.wall_time_s, WALL_DIGITS)
+    wall = _rounded(row.wall_time_share_s, WALL_DIGITS)
     return replace(row, rms_after_transient=metric("rms_after_transient"),
                    max_abs_after_transient=metric("max_abs_after_transient"), settling_time=metric("settling_time"),
                    rms_estimation_error=metric("rms_estimation_error"), dobc_improvement=metric("dobc_improvement"),
-                   control_energy=metric("control_energy"), wall_time_s=0.0 if wall is None else wall)
+                   control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
 
 
 def _cell(value: float | None, digits: int) -> str:
@@ -84,7 +84,7 @@ def format_runs_row(row: SweepRow, *, compare: bool) -> str:
     """One row's line of ``runs.csv`` (with its newline)."""
     cells = [*row.values, str(row.seed), row.status.value]
     cells += [_cell(row.metric(name), METRIC_DIGITS) for name in metric_columns(compare)]
-    cells.append(_cell(row.wall_time_s, WALL_DIGITS))
+    cells.append(_cell(row.wall_time_share_s, WALL_DIGITS))
     return _csv_line(cells)
 
 
@@ -151,14 +151,14 @@ def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str)
     def metric(name: str) -> float | None:
         return _number(by[name], where=f"{where}: {name}") if name in by else None
 
-    wall = metric("wall_time_s")
+    wall = metric("wall_time_share_s")
     if status is RunStatus.OK and metric("rms_after_transient") is None:
         raise BadInput(f"{where}: rms_after_transient: expected a number for a run that ended ok, got nothing")
     return SweepRow(values=tuple(by[k] for k in keys), seed=int(seed), status=status,
                     rms_after_transient=metric("rms_after_transient"),
                     max_abs_after_transient=metric("max_abs_after_transient"), settling_time=metric("settling_time"),
                     rms_estimation_error=metric("rms_estimation_error"), dobc_improvement=metric("dobc_improvement"),
-                    control_energy=metric("control_energy"), wall_time_s=0.0 if wall is None else wall)
+                    control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
 
 
 def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[SweepRow]:

@@ -98,8 +98,9 @@ class SweepRow:
         ``disturbance.rms_estimation_error_after_transient`` [m/s].
     dobc_improvement : float or None
         rms of law (7) over rms of the DOBC (``compare`` only; None when law (7) did not end ``ok``).
-    wall_time_s : float
-        The run's share of its batch's loop time (both runs with ``compare``).
+    wall_time_share_s : float
+        The run's share of its batch's loop time (both runs with ``compare``): runs packed into one
+        model are stepped together, so no run has a wall time of its own.
     control_energy : float or None
         ``control_energy`` of ``metrics.json``: the mean over the evaluation window and the agents of ``|u_i|^2`` [m^2/s^2].
     """
@@ -112,7 +113,7 @@ class SweepRow:
     settling_time: float | None = None
     rms_estimation_error: float | None = None
     dobc_improvement: float | None = None
-    wall_time_s: float = 0.0
+    wall_time_share_s: float = 0.0
     control_energy: float | None = None
 
     @property
@@ -120,8 +121,8 @@ class SweepRow:
         return (self.values, self.seed)
 
     def metric(self, name: str) -> float | None:
-        """A metric column (:data:`METRICS`, ``dobc_improvement`` or ``wall_time_s``) by name."""
-        if name not in (*METRICS, "dobc_improvement", "wall_time_s"):
+        """A metric column (:data:`METRICS`, ``dobc_improvement`` or ``wall_time_share_s``) by name."""
+        if name not in (*METRICS, "dobc_improvement", "wall_time_share_s"):
             raise KeyError(name)
         value = getattr(self, name)
         return None if value is None else float(value)
@@ -139,7 +140,7 @@ def _row(key: RowKey, main: RunMetrics, open_loop: RunMetrics | None) -> SweepRo
                     max_abs_after_transient=main.tracking.max_abs_after_transient,
                     settling_time=main.tracking.settling_time,
                     rms_estimation_error=main.disturbance.rms_estimation_error_after_transient,
-                    dobc_improvement=improvement, wall_time_s=wall, control_energy=main.control_energy)
+                    dobc_improvement=improvement, wall_time_share_s=wall, control_energy=main.control_energy)
 
 
 # ---------------------------------------------------------------- points ---
