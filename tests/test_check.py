@@ -167,19 +167,31 @@ def test_junit_holds_any_text_and_the_times_add_up(tmp_path):
 
 
 @pytest.mark.slow
-def test_cli_check_passes_on_every_bundled_scenario(tmp_path, capsys):
+@pytest.mark.parametrize("name", BUNDLED)  # one test a scenario: the workers share them out
+def test_cli_check_passes_on_every_bundled_scenario(tmp_path, capsys, name):
     from consensus_mj.cli import main
 
     report = tmp_path / "check.xml"
-    code = main(["check", "--junit", str(report)])
+    code = main(["check", name, "--junit", str(report)])
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "FAIL" not in out and all(name in out for name in BUNDLED)
+    assert "FAIL" not in out and name in out
     suite = ET.parse(report).getroot()
     assert suite.tag == "testsuite" and suite.get("failures") == "0" and suite.get("skipped") == "0"
     cases = suite.findall("testcase")
-    assert int(suite.get("tests")) == len(cases) >= len(BUNDLED)
-    assert {case.get("classname") for case in cases} == {f"consensus_mj.check.{name}" for name in BUNDLED}
+    assert int(suite.get("tests")) == len(cases) >= 1
+    assert {case.get("classname") for case in cases} == {f"consensus_mj.check.{name}"}
+
+
+def test_check_without_names_checks_every_bundled_scenario(monkeypatch, capsys):
+    """``check`` with no scenario checks the bundled set, in order (each one's own check is the test above)."""
+    import consensus_mj.check as check
+    from consensus_mj.cli import main
+
+    seen: list[str] = []
+    monkeypatch.setattr(check, "check_scenario", lambda scenario, **kw: seen.append(str(scenario.name)) or [])
+    assert main(["check", "-q"]) == 0
+    assert seen == BUNDLED
 
 
 def test_cli_a_tightened_bound_exits_1(tmp_path, capsys):

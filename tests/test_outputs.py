@@ -191,3 +191,15 @@ def test_plot_writes_figures_only_into_a_directory_of_its_own(small_run, tmp_pat
     proc = _cli(tmp_path, "plot", str(run))
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and expected in proc.stderr, proc.stderr
     assert os.listdir(elsewhere) == [] and sorted(os.listdir(run / "figures")) == left
+
+
+def test_a_resume_into_a_run_directory_is_refused_and_changes_nothing(tmp_path):
+    """A run directory has a provenance.json but no sweep in it: --resume has nothing to resume there."""
+    run_dir = tmp_path / "a-run"
+    assert _cli(tmp_path, "run", "fixed-ring", "--plant", "ideal", "--duration", "1", "--no-record", "--out",
+                str(run_dir)).returncode == 0
+    before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
+    proc = _cli(tmp_path, "sweep", "paper-case2-dobc", "--plant", "ideal", "--seeds", "1", "--resume", "--out", str(run_dir))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "exists and is not a sweep directory" in proc.stderr
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before

@@ -145,17 +145,28 @@ def _refuse_target(target: Path, *, resume: bool, force: bool) -> None:
     if (target / RUNS_CSV).exists() and not (resume or force):
         raise SweepRefused(f"{target}: a sweep is there already (pass --resume to finish it, --force to replace it, "
                            "or --out DIR)")
-    if not (resume or force) and _foreign(target):
+    if not force and _foreign(target):  # --resume too: there is no sweep there to resume
         raise SweepRefused(f"{target}: exists and is not a sweep directory (pass --force to write the sweep's files "
                            "into it, or --out DIR)")
 
 
 def _foreign(target: Path) -> bool:
-    """A directory that holds files but no sweep's plan: a run directory, or someone's own."""
+    """A directory that holds files but no sweep: a run directory (its provenance has no plan), or someone's own."""
     try:
-        return target.is_dir() and not (target / PROVENANCE_JSON).exists() and any(target.iterdir())
+        return target.is_dir() and any(target.iterdir()) and not _is_sweep(target)
     except OSError as error:
         raise SweepRefused(f"{target}: cannot use as the sweep directory ({error.strerror or error})") from None
+
+
+def _is_sweep(target: Path) -> bool:
+    """A sweep wrote here: its rows, or a provenance that records a sweep's plan."""
+    if (target / RUNS_CSV).exists():
+        return True
+    try:
+        data = json.loads((target / PROVENANCE_JSON).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(data, dict) and "sweep" in data
 
 
 def _make_directory(target: Path) -> None:
