@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from consensus_mj.io.rundir import check_target, lock_name
+from consensus_mj.resources import scenarios_dir
 
 
 def _cli(cwd: Path, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -203,3 +204,14 @@ def test_a_resume_into_a_run_directory_is_refused_and_changes_nothing(tmp_path):
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
     assert "exists and is not a sweep directory" in proc.stderr
     assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before
+
+
+def test_a_run_the_gate_refuses_leaves_no_directory_behind(tmp_path):
+    """The lock's directories (runs/, or --out's missing parents) are removed again when nothing was written."""
+    text = (scenarios_dir() / "paper-case2-dobc.toml").read_text().replace("gamma = 2.0", "gamma = 100.0")
+    assert "gamma = 100.0" in text
+    (tmp_path / "g.toml").write_text(text)
+    for out in ([], ["--out", "a/b/c"]):
+        proc = _cli(tmp_path, "run", "g.toml", "--plant", "ideal", *out)
+        assert proc.returncode == 2 and "not below the sampled-data schedule bound" in proc.stderr, proc.stderr
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["g.toml"]

@@ -149,12 +149,14 @@ class RunDirectory:
         self.removed_stale: list[str] = []
         self._lock_fd: int | None = None
         self._lock_created = False
+        self._made: list[Path] = []
         self._committed = False
 
     def __enter__(self) -> "RunDirectory":
         target = self.target
         check_target(target, force=self.force)
         self._lock_created = not os.path.lexists(lock_name(target))
+        self._made = _missing_ancestors(target.parent)  # made for the lock: removed again if nothing is written
         self._lock_fd = lock_directory(target, writer="run")
         self._remove_stale()
         self.path = target.parent / f".{target.name}.partial-{os.getpid()}"
@@ -208,6 +210,10 @@ class RunDirectory:
             fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
             os.close(self._lock_fd)
             self._lock_fd = None
+            if not self._committed:
+                for made in self._made:  # deepest first; rmdir removes only what stayed empty
+                    with contextlib.suppress(OSError):
+                        made.rmdir()
 
     def __exit__(self, *exc) -> None:
         try:
@@ -215,6 +221,16 @@ class RunDirectory:
                 shutil.rmtree(self.path, ignore_errors=True)
         finally:
             self._unlock()
+
+
+def _missing_ancestors(directory: Path) -> list[Path]:
+    """``directory`` and those of its parents that do not exist yet, deepest first."""
+    missing = []
+    for path in [directory, *directory.parents]:
+        if os.path.lexists(path):
+            break
+        missing.append(path)
+    return missing
 
 
 # ------------------------------------------------------------------ writing --
