@@ -254,3 +254,19 @@ def test_a_loss_sweep_packed_or_not_has_the_rows_of_the_single_runs(tmp_path):
                             rms_estimation_error=m.disturbance.rms_estimation_error_after_transient,
                             dobc_improvement=None, control_energy=m.control_energy)
         assert rows([row]) == rows([as_written(expected)])
+
+
+def test_an_unstable_impaired_loop_is_refused_in_one_line_without_numpy_warnings(tmp_path):
+    """Its noise covariance overflows while the certificate is made: no RuntimeWarning may reach stderr."""
+    import subprocess
+    import sys
+
+    from consensus_mj.resources import scenarios_dir
+
+    text = (scenarios_dir() / "paper-case2-network.toml").read_text()
+    assert "\ngamma = 2.0" in text
+    (tmp_path / "g.toml").write_text(text.replace("\ngamma = 2.0", "\ngamma = 100.0"))
+    proc = subprocess.run([sys.executable, "-m", "consensus_mj", "run", "g.toml", "--plant", "ideal"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "controller.gamma: 100 is not below" in proc.stderr

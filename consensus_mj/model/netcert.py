@@ -305,13 +305,17 @@ def _lifted_noise(loop: CompiledLoop) -> tuple[dict[int, LiftedMode], Cycle]:
 
 
 def _covariance_step(P: np.ndarray, mode: LiftedMode, loss: float) -> np.ndarray:
-    """``E[X+ X+^T]`` from ``E[X X^T] = P`` with unit measurement noise (at ``loss``)."""
+    """``E[X+ X+^T]`` from ``E[X X^T] = P`` with unit measurement noise (at ``loss``).
+
+    An unstable loop's covariance overflows to inf / nan (the callers test finiteness): no warning is printed.
+    """
     Abar, Bbar = mode.mean(loss)
-    P_next = Abar @ P @ Abar.T + Bbar @ Bbar.T
-    if loss > 0:
-        q = loss * (1.0 - loss)
-        spread = np.sum((P @ mode.R) * mode.R, axis=0) + np.sum(mode.Rw * mode.Rw, axis=0)
-        P_next += (mode.W * (q * spread)[None, :]) @ mode.W.T
+    with np.errstate(over="ignore", invalid="ignore"):
+        P_next = Abar @ P @ Abar.T + Bbar @ Bbar.T
+        if loss > 0:
+            q = loss * (1.0 - loss)
+            spread = np.sum((P @ mode.R) * mode.R, axis=0) + np.sum(mode.Rw * mode.Rw, axis=0)
+            P_next += (mode.W * (q * spread)[None, :]) @ mode.W.T
     return P_next
 
 
