@@ -78,7 +78,9 @@ def test_a_local_worker_killed_mid_sweep_keeps_the_rows_done_and_resume_finishes
 
     out = tmp_path / "sw"
     cut = run_sweep(scenario, plan, out=out, workers=2, agents_per_batch=8, on_progress=kill_a_worker)
-    assert killed and cut.worker_lost is not None and "killed by SIGKILL" in cut.worker_lost, cut.worker_lost
+    # The forkserver reports the signal, or 255 when it lost the race to the worker's end: the pid is named either way.
+    assert killed and cut.worker_lost is not None and f"pid {killed[0]}: " in cut.worker_lost, cut.worker_lost
+    assert cut.worker_lost.startswith("a worker process died while it ran a batch"), cut.worker_lost
     assert cut.interrupted_by is None and not cut.complete and 0 < len(cut.rows) < 24
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is False and summary["worker_lost"] == cut.worker_lost
@@ -108,7 +110,7 @@ def test_the_command_says_in_one_line_how_to_resume_after_a_worker_died(tmp_path
             sweep.kill()
     assert sweep.returncode == 1, err
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and "a worker process died" in lines[0] and "killed by SIGKILL" in lines[0], err
+    assert len(lines) == 1 and "a worker process died" in lines[0] and f"pid {workers[0]}: " in lines[0], err
     assert "of 2000 rows written to" in lines[0] and lines[0].endswith("(finish with --resume)"), err
     assert json.loads((out / "summary.json").read_text())["complete"] is False
     assert 0 < len(rows_of(out / "runs.csv")) < 2000

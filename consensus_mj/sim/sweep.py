@@ -647,6 +647,8 @@ def _init_worker(stop: Any, package: str, driver: int) -> None:
 
 
 def _ending(exitcode: int) -> str:
+    if exitcode == 255:  # the forkserver could not read the status of a worker that vanished
+        return "its exit status is unknown (killed, or out of memory)"
     if exitcode < 0:
         try:
             return f"killed by {signal.Signals(-exitcode).name}"
@@ -738,10 +740,13 @@ class ProcessExecutor:
                          self.slots * (1 + QUEUED_PER_SLOT), wait, self.should_stop, result)
 
     def _deaths(self) -> str:
-        """How the pool's dead workers ended (their exit codes; a negative one is the signal that killed it)."""
-        codes = [f"pid {p.pid}: {_ending(p.exitcode)}" for p in list((self.pool._processes or {}).values())
-                 if p.exitcode is not None]
-        return "; ".join(codes) or "killed or out of memory"
+        """How the pool's dead workers ended, as far as the forkserver could tell.
+
+        When one worker dies, the pool terminates the others (SIGTERM): those are named only when no other is.
+        """
+        ended = [(p.pid, p.exitcode) for p in list((self.pool._processes or {}).values()) if p.exitcode is not None]
+        first = [(pid, code) for pid, code in ended if code != -signal.SIGTERM] or ended
+        return "; ".join(f"pid {pid}: {_ending(code)}" for pid, code in first) or "killed, or out of memory"
 
     def worker_pids(self) -> list[int]:
         """The worker processes started so far (every slot's once started: they persist for the sweep)."""
