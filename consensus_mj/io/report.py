@@ -124,7 +124,7 @@ def _network_head(n: NetworkFacts) -> str:
     if not impaired and n.growth_rate_per_s is None:
         return "network: no delay, no loss (the loop above)"
     rate = "mean-square growth" if n.mean_square else "growth"
-    return (f"network: delay {n.delay_steps} step(s), loss {n.loss_rate:g}; {rate} at them: "
+    return (f"network: delay {n.delay_steps} step(s), loss {n.loss_rate:.12g}; {rate} at them: "
             f"{_opt(n.growth_rate_per_s, n.growth_omitted)} /s")
 
 
@@ -157,8 +157,11 @@ def _network(c: Certificate) -> list[str]:
     if n is not None:
         lines += [_network_head(n), f"  delay margin [steps]: {_delay_margin(n)}", f"  critical loss rate: {_loss_margin(n)}"]
     if z is not None:
-        lines.append(f"noise: position_noise {z.position_noise:g} m; predicted rms tracking it adds: "
-                     f"{_opt(z.predicted_rms_tracking, z.omitted)} m ({_opt(z.rms_tracking_per_noise, z.omitted)} m per m of noise)")
+        head = f"noise: position_noise {z.position_noise:g} m; predicted rms tracking it adds: "
+        if z.predicted_rms_tracking is None or z.rms_tracking_per_noise is None:
+            lines.append(head + _opt(None, z.omitted))
+        else:
+            lines.append(head + f"{z.predicted_rms_tracking:.4g} m ({z.rms_tracking_per_noise:.4g} m per m of noise)")
     return lines
 
 

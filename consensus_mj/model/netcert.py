@@ -338,9 +338,18 @@ def noise_gain(loop: CompiledLoop, window: tuple[int, int], *, max_cycles: int =
 
     None when the loop is not (mean-square) stable or the fixed point does not settle in ``max_cycles`` cycles.
     """
+    gain = _noise_gain(loop, window, max_cycles=max_cycles)
+    return gain if isinstance(gain, float) else None
+
+
+def _noise_gain(loop: CompiledLoop, window: tuple[int, int], *, max_cycles: int = 400):
+    """:func:`noise_gain`, or the :class:`~consensus_mj.core.enums.Omitted` reason it is None."""
+    from ..core.enums import Omitted
+
     lifted, cycle = _lifted_noise(loop)
     loss = loop.network.loss
     N = next(iter(lifted.values())).dim
+    P0: np.ndarray | str | None
     if loss == 0.0:  # the cycle's map and the noise it gathers: one Lyapunov equation
         Phi, Q = np.eye(N), np.zeros((N, N))
         for m, samples in cycle.segments:
@@ -351,14 +360,20 @@ def noise_gain(loop: CompiledLoop, window: tuple[int, int], *, max_cycles: int =
     else:
         P0 = _fixed_point(lifted, cycle, loss, N, max_cycles)
     if P0 is None:
-        return None
+        return Omitted.UNSTABLE_LOOP
+    if isinstance(P0, str):  # iterated to the limit, finite: not settled
+        return Omitted.NOT_SETTLED
     taken = np.arange(window[0], window[1] + 1)
     phases = taken % cycle.steps if len(cycle.segments) > 1 else np.zeros(len(taken), dtype=np.int64)
     return math.sqrt(max(_window_mean(P0, lifted, cycle, loss, phases), 0.0))
 
 
-def _fixed_point(lifted: dict[int, LiftedMode], cycle: Cycle, loss: float, N: int, max_cycles: int) -> np.ndarray | None:
-    """The second moment at phase 0 that one cycle maps to itself (with loss the recursion is iterated)."""
+def _fixed_point(lifted: dict[int, LiftedMode], cycle: Cycle, loss: float, N: int,
+                 max_cycles: int) -> np.ndarray | str | None:
+    """The second moment at phase 0 that one cycle maps to itself (with loss the recursion is iterated).
+
+    None when it diverges (the loop is not mean-square stable), ``"not settled"`` when ``max_cycles`` pass first.
+    """
     P = np.zeros((N, N))
     for _ in range(max_cycles):
         previous = P
@@ -369,7 +384,7 @@ def _fixed_point(lifted: dict[int, LiftedMode], cycle: Cycle, loss: float, N: in
             return None
         if np.abs(P - previous).max() <= 1e-12 * max(np.abs(P).max(), 1e-300):
             return P
-    return None
+    return "not settled"
 
 
 # ------------------------------------------------------------- certificate --
@@ -490,9 +505,9 @@ def _noise_facts(loop: CompiledLoop, window: tuple[int, int] | None, full: bool)
     rows = n * (agent_blocks(loop.closed, reduced=False).dim + d) + (links_of(loop.graphs).n_links if loop.network.loss else 0)
     if rows > NOISE_MAX_DIM:
         return NoiseFacts(sigma, None, None, Omitted.SIZE_LIMIT)
-    gain = noise_gain(loop, window)
-    if gain is None:
-        return NoiseFacts(sigma, None, None, Omitted.UNSTABLE_LOOP)
+    gain = _noise_gain(loop, window)
+    if not isinstance(gain, float):
+        return NoiseFacts(sigma, None, None, gain)
     return NoiseFacts(sigma, gain, sigma * gain, None)
 
 

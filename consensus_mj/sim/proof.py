@@ -213,7 +213,7 @@ def network_text(c: Certificate) -> str:
     if n.loss_rate:
         critical = ("every scanned rate up to it stable" if n.critical_loss_rate is None and n.loss_covered
                     else f"critical rate {fmt_bound(n.critical_loss_rate)}")
-        parts.append(f"loss {n.loss_rate:g} ({critical})")
+        parts.append(f"loss {n.loss_rate:.12g} ({critical})")
     if n.growth_rate_per_s is not None:
         parts.append(f"{'mean-square ' if n.mean_square else ''}growth {n.growth_rate_per_s:.4g}/s")
     return "network: " + ", ".join(parts)
@@ -243,13 +243,13 @@ def _network_problem(c: Certificate, kind: ProblemKind) -> str:
     n = c.network
     assert n is not None  # network problems come with the network facts
     if kind == ProblemKind.NETWORK_NOT_CERTIFIED:
-        return (f"the loop with its network (delay {n.delay_steps}, loss {n.loss_rate:g}) is above the size limit of the "
+        return (f"the loop with its network (delay {n.delay_steps}, loss {n.loss_rate:.12g}) is above the size limit of the "
                 "network certificates (docs/network.md)")
     if kind == ProblemKind.DELAY:
         pockets = "".join(f"; stable again for {a}-{b}" for a, b in n.stable_delays_beyond_margin[:3])
         return (f"delay {n.delay_steps} step(s) is beyond the delay margin {n.delay_margin_steps} "
                 f"(the loop is unstable at {n.delay_margin_steps + 1}{pockets})" if n.delay_margin_steps is not None else "")
-    return (f"loss {n.loss_rate:g} is not below the critical loss rate {fmt_bound(n.critical_loss_rate)} "
+    return (f"loss {n.loss_rate:.12g} is not below the critical loss rate {fmt_bound(n.critical_loss_rate)} "
             f"(at delay {n.delay_steps}: the loop is not mean-square stable there)")
 
 
