@@ -199,12 +199,13 @@ def test_a_run_at_the_delay_margin_decays_and_one_step_beyond_grows_at_the_predi
 def test_the_noise_alone_gives_the_predicted_mean_square_tracking_error():
     """32 seeds of 2 mm noise, reference at rest, no wind, agents on it: mean rms^2 within 5 % of the prediction^2.
 
-    The per-seed rms^2 over the 20 s window has a relative standard deviation
-    of 7 % (256 seeds, benchmarks/network_mc.py), so the mean of 32 has a
-    standard error of 1.3 % and 5 % is four of them (the sample's own is
-    checked too). The prediction is stationary; a run's window expects
+    The per-seed rms^2 over this 20 s window has a relative standard deviation
+    of 7.0 % (measured over seeds 1-256: their mean is -0.3 % off), so the mean
+    of 32 has a standard error of 1.3 % and 5 % is four of them (the sample's
+    own is checked too). The prediction is stationary; a run's window expects
     0.4 % more here (the first measurement's noise sets the law's initial
-    state, a transient that has not quite died out at 20 s; docs/network.md).
+    state, a transient that has not quite died out at 20 s:
+    benchmarks/network_mc.py's window_expectation; docs/network.md).
     """
     s = _still(_paper(**{"sensing.position_noise": 0.002, "duration": 40.0, "transient": 20.0}), [[1.0, 1.0]] * 4)
     prepared = [prepare(s.with_values({"seed": seed})) for seed in range(1, 33)]
