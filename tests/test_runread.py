@@ -145,17 +145,44 @@ def test_render_refuses_a_corrupt_run_directory_in_one_line(good_run, tmp_path):
 
 def test_a_sweep_directory_is_plotted_and_a_foreign_one_refused(tmp_path):
     pytest.importorskip("matplotlib")
+    from consensus_mj.io.sweepout import columns
+
     sweep = tmp_path / "sweep"
     sweep.mkdir()
-    (sweep / "runs.csv").write_text("controller.gamma,seed,status,rms_after_transient,wall_time_share_s\n"
-                                    "1.0,1,ok,0.1,0.2\n1.0,2,ok,0.12,0.2\n2.0,1,ok,0.2,0.3\n2.0,2,diverged,,0.3\n")
+    header = columns(["controller.gamma"], False)  # gamma, seed, status, the five metrics, wall_time_share_s
+    lines = [",".join(header), "1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2", "1.0,2,ok,0.12,0.2,3,0.01,0.5,0.2",
+             "2.0,1,ok,0.2,0.3,4,0.02,0.6,0.3", "2.0,2,diverged,,,,,,0.3"]
+    (sweep / "runs.csv").write_text("\n".join(lines) + "\n")
     assert plot_run_dir(sweep, quiet=True) == 0
-    assert {p.name for p in (sweep / "figures").iterdir()} == {"hist_rms_after_transient.png",
-                                                               "box_rms_after_transient_by_controller.gamma.png"}
+    metrics = header[3:-1]
+    assert {p.name for p in (sweep / "figures").iterdir()} == (
+        {f"hist_{m}.png" for m in metrics} | {f"box_{m}_by_controller.gamma.png" for m in metrics})
     (sweep / "runs.csv").write_text("a,b\n1,2\n")
     with pytest.raises(UnreadableRun, match=r"runs.csv: not a consensus-mj sweep \(no seed and status columns\)$"):
         plot_run_dir(sweep, tmp_path / "figs", quiet=True)
     assert not (tmp_path / "figs").exists()
+
+
+def test_plot_checks_every_row_of_a_sweep_and_says_when_it_is_unfinished(tmp_path, capsys):
+    """The rows as --resume checks them: a row cut mid-way is one line; a sweep without its summary is noted."""
+    pytest.importorskip("matplotlib")
+    from consensus_mj.cli import main
+    from consensus_mj.io.sweepout import columns
+
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    head = ",".join(columns(["controller.gamma"], False))
+    (sweep / "runs.csv").write_text(head + "\n1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2\n1.0,2,ok,0.1\n")  # killed mid-row
+    assert main(["plot", str(sweep)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "runs.csv:3: expected 9 cells, got 4" in err, err
+    (sweep / "runs.csv").write_text(head + "\n")
+    assert main(["plot", str(sweep)]) == 2
+    assert "runs.csv: no rows yet: nothing to plot" in capsys.readouterr().err
+    (sweep / "runs.csv").write_text(head + "\n1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2\n")
+    assert main(["plot", str(sweep)]) == 0
+    err = capsys.readouterr().err
+    assert "an unfinished sweep (it has no summary.json): plotting its 1 row(s)" in err, err
 
 
 # ------------------------------------------------------------- the command line (being rewritten) --

@@ -295,6 +295,30 @@ def _histogram(plt: Any, metric: str, data: np.ndarray, total: int, bounds: dict
     return _save(fig, out / f"hist_{metric}.png")
 
 
+def _check_sweep_rows(sweep_dir: Path, keys: list[str], *, compare: bool, quiet: bool) -> None:
+    """Every row of ``runs.csv`` as ``--resume`` checks it (one line naming the first bad one); a note when the
+    sweep is not complete (no ``summary.json`` yet, or it says so)."""
+    import json
+    import sys
+
+    from .sweepout import read_sweep_rows
+
+    path = sweep_dir / "runs.csv"
+    rows = read_sweep_rows(path, keys, compare=compare)
+    if not rows:
+        raise UnreadableRun(f"{path}: no rows yet: nothing to plot")
+    try:
+        summary = json.loads((sweep_dir / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        summary = None
+    planned = summary.get("planned_runs") if isinstance(summary, dict) else None
+    if quiet or (isinstance(summary, dict) and summary.get("complete") is True):
+        return
+    of = f" of {planned} planned" if isinstance(planned, int) else ""
+    why = "summary.json says it is incomplete" if isinstance(summary, dict) else "it has no summary.json"
+    print(f"note: {sweep_dir}: an unfinished sweep ({why}): plotting its {len(rows)} row(s){of}", file=sys.stderr)
+
+
 def plot_sweep_dir(sweep_dir: Path, out: Path | None = None, *, quiet: bool = False) -> int:
     """A sweep directory: a histogram per metric, and per swept key a box plot of each metric against its values.
 
@@ -311,6 +335,7 @@ def plot_sweep_dir(sweep_dir: Path, out: Path | None = None, *, quiet: bool = Fa
     if "seed" not in header or "status" not in header:
         raise UnreadableRun(f"{sweep_dir / 'runs.csv'}: not a consensus-mj sweep (no seed and status columns)")
     keys = header[: header.index("seed")]
+    _check_sweep_rows(sweep_dir, keys, compare="dobc_improvement" in header, quiet=quiet)
     metrics = [c for c in header[header.index("status") + 1 :] if c != "wall_time_share_s"]
     ok = [r for r in rows if r.get("status") == RunStatus.OK]
     bounds = _bounds(sweep_dir)
