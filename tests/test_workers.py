@@ -122,7 +122,7 @@ def test_the_workers_exit_when_the_sweep_is_killed(tmp_path):
     out = tmp_path / "sw"
     sweep = subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-2000",
                               "--workers", "2", "--out", str(out), "-q"],
-                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         wait_until(lambda: len(_forkserver_workers(sweep.pid)[1]) == 2 or sweep.poll() is not None, timeout=120,
                    what="two workers")
@@ -132,9 +132,12 @@ def test_the_workers_exit_when_the_sweep_is_killed(tmp_path):
         sweep.wait(timeout=30)
         wait_until(lambda: not any(_alive(pid) for pid in (server, *workers)), timeout=30,
                    what="the forkserver and the workers to exit")
+        assert sweep.stderr is not None
+        left = sweep.stderr.read()  # at its end once every process holding the terminal has exited
     finally:
         if sweep.poll() is None:
             sweep.kill()
+    assert left == "", left  # the resource tracker frees the pool's semaphores without a warning
 
 
 @pytest.mark.slow

@@ -50,6 +50,7 @@ def start_worker_server() -> None:
         return
     from multiprocessing import forkserver
 
+    quiet_tracker()
     names = ("PYTHONSAFEPATH", "PYTHONPATH")
     saved = {name: os.environ.get(name) for name in names}
     os.environ["PYTHONSAFEPATH"] = "1"
@@ -62,6 +63,18 @@ def start_worker_server() -> None:
                 os.environ.pop(name, None)
             else:
                 os.environ[name] = value
+
+
+# A sweep killed by SIGKILL cannot release its pool's semaphores: multiprocessing's resource tracker frees them
+# and warns about each kind ("resource_tracker: There appear to be 10 leaked semaphore objects ..."), two lines
+# on the user's terminal after the shell's "Killed". The freeing is right; the warning is noise.
+TRACKER_QUIET = "ignore:resource_tracker:UserWarning"
+
+
+def quiet_tracker() -> None:
+    """Start the resource tracker (and what it starts) with :data:`TRACKER_QUIET`: it reads this process's ``-W``."""
+    if TRACKER_QUIET not in sys.warnoptions:
+        sys.warnoptions.append(TRACKER_QUIET)
 
 
 def package_file() -> str:
