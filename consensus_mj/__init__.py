@@ -8,7 +8,7 @@ imported on first use, so that ``consensus-mj --help`` stays fast.
 
 from __future__ import annotations
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 from .core.threads import one_blas_thread as _one_blas_thread
 

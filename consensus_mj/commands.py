@@ -381,6 +381,13 @@ def _record_worst(args, signals, argv: list[str], scenario, plan, outcome) -> in
 # ----------------------------------------------------------- list, show, init --
 
 
+def _clip(text: str, width: int) -> str:
+    """``text`` cut at a word boundary to at most ``width`` characters, with an ellipsis when cut."""
+    if len(text) <= width:
+        return text
+    return text[: width - 3].rsplit(" ", 1)[0].rstrip(",;:") + "..."
+
+
 def list_scenarios(args, signals, argv: list[str]) -> int:
     """The bundled scenarios, one line each: name, team, plant, what it is, and the rms its regression bound allows."""
     from .io.report import table
@@ -392,7 +399,7 @@ def list_scenarios(args, signals, argv: list[str]) -> int:
         s = load_scenario(name)
         bound = s.regression.max_rms_after_transient
         rows.append([name, f"{s.agents} x {s.plant.robot}", s.plant.kind.value, f"{s.duration:g} s",
-                     "-" if bound is None else f"<= {bound:g} m", s.description.split(". ")[0][:70]])
+                     "-" if bound is None else f"<= {bound:g} m", _clip(s.description.split(". ")[0], 70)])
     _say(args, table(["scenario", "team", "plant", "run", "rms bound", "what"], rows, align="<<<><<"))
     _say(args, "consensus-mj show NAME prints one; consensus-mj init NAME [DIR] copies it to start your own.")
     return 0

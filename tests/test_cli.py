@@ -138,3 +138,38 @@ def test_missing_file_and_unknown_name(tmp_path):
 def test_bad_flag_is_one_line(tmp_path):
     proc = run_cli("run", "--plant", "warp", cwd=tmp_path)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+
+
+def test_list_names_every_bundled_scenario_on_one_line_each(capsys):
+    from consensus_mj import load_scenario
+
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    names = sorted(p.stem for p in scenarios_dir().glob("*.toml"))
+    rows = [line for line in lines if line.split(" ", 1)[0] in names]
+    assert [row.split()[0] for row in rows] == names
+    start = lines[0].index("what")
+    for name, row in zip(names, rows):
+        first = load_scenario(name).description.split(". ")[0]
+        what = row[start:]
+        if what.endswith("..."):  # cut to fit: at a word boundary of the description
+            kept = what[:-3]
+            assert first.startswith(kept) and first[len(kept)] in " ,;:", row
+        else:
+            assert what == first, row
+
+
+def test_show_prints_the_bundled_file_and_init_copies_one_that_runs(tmp_path, capsys, monkeypatch):
+    source = (scenarios_dir() / "diffdrive-team.toml").read_bytes()
+    assert main(["show", "diffdrive-team"]) == 0
+    assert capsys.readouterr().out == source.decode().rstrip("\n") + "\n"
+    monkeypatch.chdir(tmp_path)
+    assert main(["init", "diffdrive-team", "mine"]) == 0
+    copied = tmp_path / "mine" / "diffdrive-team.toml"
+    assert copied.read_bytes().startswith(b"# Copied by consensus-mj init") and copied.read_bytes().endswith(source)
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["diff_drive_robot.xml", "diffdrive-team.toml"]
+    assert main(["init", "diffdrive-team", "mine"]) == 2  # exists: --force to overwrite
+    assert "exists (pass --force to overwrite it)" in capsys.readouterr().err
+    assert main(["analyze", str(copied)]) == 0  # it loads and proves as is
+    assert main(["init", "no-such-scenario"]) == 2
+    assert "no bundled scenario of that name" in capsys.readouterr().err
