@@ -257,6 +257,7 @@ def test_a_loss_sweep_packed_or_not_has_the_rows_of_the_single_runs(tmp_path):
         assert rows([row]) == rows([as_written(expected)])
 
 
+@pytest.mark.slow
 def test_an_unstable_impaired_loop_is_refused_in_one_line_without_numpy_warnings(tmp_path):
     """Its noise covariance overflows while the certificate is made: no RuntimeWarning may reach stderr."""
     import subprocess

@@ -185,6 +185,7 @@ def _rss_mib(pid: int) -> float:
     return 0.0
 
 
+@pytest.mark.slow
 def test_a_plan_of_a_million_points_is_checked_in_constant_memory_with_a_bar_on_the_terminal(tmp_path):
     """--seeds 1-999999: a 'checking' bar appears on the terminal past a second; memory stays flat; SIGINT stops it."""
     import fcntl
