@@ -913,7 +913,7 @@ def _check_law(run: RecordedRun) -> None:
 
 
 # Links drawn in the network plots (the team's totals are always drawn).
-PLOTTED_LINKS = 12
+PLOTTED_LINKS = 16
 
 
 def has_impairments(setup: Setup) -> bool:
@@ -947,7 +947,8 @@ def _network_plots(log: _Logger, setup: Setup, result: RunResult) -> None:
     for name, counts in (("lost", cumulative), ("delayed", delayed)):
         log.series(f"plots/network/{name}", np.column_stack([counts[:, drawn], counts.sum(axis=1)]),
                    colors=[_rgba(colors[i]) for i in range(len(drawn))] + [_rgba([230, 230, 230])],
-                   labels=[f"{labels[i]} {name}" for i in drawn] + [f"all {links.n_all} links {name}"],
+                   labels=[f"{labels[i]} {name}" for i in drawn]
+                   + [f"all {links.n_all} links {name}" + (f" ({len(drawn)} drawn)" if len(drawn) < links.n_all else "")],
                    widths=[1.5] * len(drawn) + [2.5])
     agent_rgb = agent_colors(s.agents)[:shown]
     for a, axis in enumerate(s.axes):
