@@ -63,6 +63,14 @@ def _data_rows(path: Path) -> int:
         return 0
 
 
+def _long_sweep(tmp_path: Path, out: Path) -> subprocess.Popen:
+    """``consensus-mj sweep`` of 2000 MuJoCo seeds on 2 workers (minutes: the tests stop it long before)."""
+    path = short(tmp_path, plant="mujoco", duration=10.0)
+    return subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-2000",
+                             "--workers", "2", "--out", str(out), "-q"],
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
 def test_a_local_worker_killed_mid_sweep_keeps_the_rows_done_and_resume_finishes(tmp_path):
     """SIGKILL of one worker process after the first batch: the sweep stops with the rows done, marked incomplete."""
     scenario = load_scenario(short(tmp_path, duration=2.0))
@@ -94,11 +102,8 @@ def test_a_local_worker_killed_mid_sweep_keeps_the_rows_done_and_resume_finishes
 
 @pytest.mark.slow
 def test_the_command_says_in_one_line_how_to_resume_after_a_worker_died(tmp_path):
-    path = short(tmp_path, plant="mujoco", duration=10.0)
     out = tmp_path / "sw"
-    sweep = subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-2000",
-                              "--workers", "2", "--out", str(out), "-q"],
-                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sweep = _long_sweep(tmp_path, out)
     try:
         wait_until(lambda: _data_rows(out / "runs.csv") > 0 or sweep.poll() is not None, timeout=120, what="a row")
         assert sweep.poll() is None, sweep.communicate()
@@ -118,11 +123,8 @@ def test_the_command_says_in_one_line_how_to_resume_after_a_worker_died(tmp_path
 
 def test_the_workers_exit_when_the_sweep_is_killed(tmp_path):
     """SIGKILL of the sweep's own process leaves no forkserver and no worker computing for nobody."""
-    path = short(tmp_path, plant="mujoco", duration=10.0)
     out = tmp_path / "sw"
-    sweep = subprocess.Popen([sys.executable, "-m", "consensus_mj", "sweep", str(path), "--seeds", "1-2000",
-                              "--workers", "2", "--out", str(out), "-q"],
-                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sweep = _long_sweep(tmp_path, out)
     try:
         wait_until(lambda: len(_forkserver_workers(sweep.pid)[1]) == 2 or sweep.poll() is not None, timeout=120,
                    what="two workers")
