@@ -314,6 +314,24 @@ def test_connect_without_a_viewer_warns_and_still_writes_the_file(tmp_path):
     assert verify(tmp_path / "r.rrd").returncode == 0
 
 
+def _received_entities(path: Path) -> set:
+    """The entities in a receiving server's --save file so far (it grows as data arrives and has no footer)."""
+    try:
+        return {chunk.entity_path for chunk in RrdReader(path).stream().collect().stream()}
+    except Exception:  # noqa: BLE001 - not there yet, or cut mid-chunk while the server writes it
+        return set()
+
+
+def _wait_for_entities(path: Path, expected: set, server: subprocess.Popen) -> None:
+    """Wait until the server has written ``expected`` (the condition is the file's content, not a duration)."""
+    deadline = time.monotonic() + 60
+    while not expected <= _received_entities(path):
+        assert server.poll() is None, "the receiving server exited"
+        assert time.monotonic() < deadline, f"the server received {_received_entities(path)}, not {expected}"
+        with pytest.raises(subprocess.TimeoutExpired):
+            server.wait(timeout=0.1)
+
+
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the receiving server's --save file
 def test_connect_streams_to_a_running_viewer(tmp_path):
     from consensus_mj.io.recording import viewer_reachable
@@ -333,12 +351,10 @@ def test_connect_streams_to_a_running_viewer(tmp_path):
         result = execute(prepared)
         # No file: the stream only (flushed before write_recording returns).
         assert write_recording(None, prepared, [("", "DOBC", result, prepared.certificate)], connect=url) == []
+        _wait_for_entities(received, {"/world/agents", "/plots/error/x", "/comm/summary", "/summary"}, server)
     finally:
-        server.send_signal(signal.SIGINT)
+        server.kill()  # what it received is on disk: its own shutdown (which can take long under load) is not tested
         server.wait(timeout=30)
-    # The server's --save file has no footer: read it eagerly.
-    found = {chunk.entity_path for chunk in RrdReader(received).stream().collect().stream()}
-    assert {"/world/agents", "/plots/error/x", "/comm/summary", "/summary"} <= found
 
 
 def test_blueprint_holds_the_review_views():
@@ -561,12 +577,10 @@ def test_cli_connect_streams_to_a_running_viewer(tmp_path):
         # The stream is flushed before the command returns: nothing to wait for.
         assert main(["run", "paper-case2-dobc", "--duration", "2", "--no-record", "--connect", url, "--out", str(out)]) == 0
         assert not (out / "recording.rrd").exists()
+        _wait_for_entities(received, {"/world/agents", "/plots/error/x", "/comm/edges"}, server)
     finally:
-        server.send_signal(signal.SIGINT)
+        server.kill()
         server.wait(timeout=30)
-    # The server's --save file has no footer: read it eagerly.
-    found = {chunk.entity_path for chunk in RrdReader(received).stream().collect().stream()}
-    assert {"/world/agents", "/plots/error/x", "/comm/edges"} <= found
 
 
 

@@ -729,15 +729,23 @@ class ProcessExecutor:
         def wait(pending: set) -> set:
             return cf.wait(pending, timeout=POLL_S, return_when=cf.FIRST_COMPLETED)[0]
 
+        def lost() -> WorkerLost:
+            _poll(self.should_stop)  # a signal to the process group ended the workers too: a stop, not a fault
+            return WorkerLost(f"a worker process died while it ran a batch ({self._deaths()})")
+
         def result(future) -> BatchRows:
             try:
                 return future.result()
             except BrokenProcessPool:
-                _poll(self.should_stop)  # a signal to the process group ended the workers too: a stop, not a fault
-                raise WorkerLost(f"a worker process died while it ran a batch ({self._deaths()})") from None
+                raise lost() from None
 
-        return _windowed(lambda task: self.pool.submit(_run_in_worker, task), tasks,
-                         self.slots * (1 + QUEUED_PER_SLOT), wait, self.should_stop, result)
+        def submit(task: BatchTask):
+            try:
+                return self.pool.submit(_run_in_worker, task)
+            except BrokenProcessPool:  # the pool broke between two batches: the same loss, seen when submitting
+                raise lost() from None
+
+        return _windowed(submit, tasks, self.slots * (1 + QUEUED_PER_SLOT), wait, self.should_stop, result)
 
     def _deaths(self) -> str:
         """How the pool's dead workers ended, as far as the forkserver could tell.
