@@ -380,7 +380,7 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
                                      on_progress=on_progress)
     kept = set(progress.rows)
     if log is not None:
-        log(f"{scenario.name}: sweeping {len(checked)} runs ({len(checked) - len(kept)} to do) on "
+        log(f"{scenario.name}: sweeping {len(checked)} run(s) ({len(checked) - len(kept)} to do) on "
             f"{_where(executor, options.scheduler)} -> {target}/")
     tasks = plan_batches(scenario, checked, workers=executor.slots, todo=lambda index: index not in kept,
                          compare=options.compare, allow_unproven=options.allow_unproven,
