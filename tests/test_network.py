@@ -272,3 +272,15 @@ def test_an_unstable_impaired_loop_is_refused_in_one_line_without_numpy_warnings
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
     assert "controller.gamma: 100 is not below" in proc.stderr
+
+
+def test_analyze_without_the_scan_gives_a_lossy_loop_the_verdict_the_gate_gives():
+    """analyze (full proof, no --network) once called a mean-square stable lossy loop unproven ('not below n/a')."""
+    from consensus_mj.io.report import analyze_text
+
+    s = load_scenario("paper-case2-network").with_values({"plant.kind": "ideal"})
+    assert s.network.loss > 0
+    gate, analyzed = prepare(s).certificate, prepare(s, full_proof=True).certificate
+    assert gate.proven and analyzed.proven
+    assert analyzed.network is not None and analyzed.network.loss_covered
+    assert f"critical loss rate: above {s.network.loss:g} (every rate scanned up to it stable" in analyze_text(analyzed)

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.enums import Omitted
 from ..model.certificate import Certificate, GainBound, NetworkFacts
 from ..sim.proof import LAW_NAMES, fmt_bound, verdict_text
 from ..sim.results import RunResult, to_json
@@ -143,6 +144,9 @@ def _delay_margin(n: NetworkFacts) -> str:
 
 def _loss_margin(n: NetworkFacts) -> str:
     where = f"mean-square, at delay {n.delay_steps}"
+    if n.critical_loss_rate is None and n.critical_loss_omitted == Omitted.NOT_SCANNED and n.loss_rate > 0:
+        return (f"above {n.loss_rate:.12g} (every rate scanned up to it stable; consensus-mj analyze --network scans "
+                f"the whole range) ({where})")
     if n.critical_loss_rate is None:
         return f"{_opt(None, n.critical_loss_omitted)} ({where})"
     pockets = ", ".join(f"[{a:g}, {b:g}]" for a, b in n.stable_loss_pockets)

@@ -193,8 +193,8 @@ class NetworkFacts:
         """Every loss rate up to the scenario's keeps the loop mean-square stable (the gate)."""
         if self.loss_rate == 0.0:
             return True
-        if self.critical_loss_rate is None:  # a run's gate scans only up to its own rate: nothing unstable found
-            return self.critical_loss_omitted == Omitted.NOT_NEEDED
+        if self.critical_loss_rate is None:  # the gate (and analyze without --network) scan only up to the own rate
+            return self.critical_loss_omitted in (Omitted.NOT_NEEDED, Omitted.NOT_SCANNED)  # and found nothing unstable
         return self.loss_rate < self.critical_loss_rate
 
 
