@@ -533,3 +533,18 @@ def test_cli_a_dask_worker_killed_mid_sweep_costs_time_not_rows(tmp_path):
         assert sweep.returncode == 0, stderr
     rows = rows_of(out / "runs.csv")
     assert sorted(int(r["seed"]) for r in rows) == list(range(1, 33)) and all(r["status"] == "ok" for r in rows)
+
+
+def test_a_sweep_of_version_0_2_resumes_and_its_column_takes_its_new_name(tmp_path):
+    """0.2 named the time column wall_time_s: its directories still resume (and plot) with 0.3."""
+    scenario = load_scenario(short(tmp_path, duration=2.0))
+    out = tmp_path / "old"
+    first = run_sweep(scenario, plan_points("1-2"), out=out, workers=1)
+    csv_path = out / "runs.csv"
+    lines = csv_path.read_text().splitlines(keepends=True)
+    assert lines[0].rstrip("\n").endswith(",wall_time_share_s")
+    csv_path.write_text(lines[0].replace("wall_time_share_s", "wall_time_s") + "".join(lines[1:]))
+    resumed = run_sweep(scenario, plan_points("1-3"), out=out, workers=1, resume=True)
+    assert resumed.resumed == 2 and resumed.complete
+    assert without_wall(resumed.rows[:2]) == without_wall(first.rows)
+    assert csv_path.read_text().splitlines()[0].endswith(",wall_time_share_s")

@@ -336,7 +336,7 @@ def plot_sweep_dir(sweep_dir: Path, out: Path | None = None, *, quiet: bool = Fa
         raise UnreadableRun(f"{sweep_dir / 'runs.csv'}: not a consensus-mj sweep (no seed and status columns)")
     keys = header[: header.index("seed")]
     _check_sweep_rows(sweep_dir, keys, compare="dobc_improvement" in header, quiet=quiet)
-    metrics = [c for c in header[header.index("status") + 1 :] if c != "wall_time_share_s"]
+    metrics = [c for c in header[header.index("status") + 1 :] if c not in ("wall_time_share_s", "wall_time_s")]
     ok = [r for r in rows if r.get("status") == RunStatus.OK]
     bounds = _bounds(sweep_dir)
     _mkdir(out)

@@ -161,6 +161,11 @@ def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str)
                     control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
 
 
+def _before_0_3(columns_now: Sequence[str]) -> list[str]:
+    """The same columns as consensus_mj 0.2 wrote them (``wall_time_s``, renamed ``wall_time_share_s`` in 0.3)."""
+    return ["wall_time_s" if c == "wall_time_share_s" else c for c in columns_now]
+
+
 def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[SweepRow]:
     """The rows of a ``runs.csv`` written by a sweep with these swept ``keys`` and ``compare``, checked.
 
@@ -178,7 +183,7 @@ def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[S
             for number, cells in enumerate(csv.reader(handle), start=1):
                 if header is None:
                     header = cells
-                    if header != expected:
+                    if header != expected and header != _before_0_3(expected):
                         raise BadInput(f"{path}: its columns {header} are not this sweep's {expected} "
                                        "(same --set keys and --compare?)")
                     continue
