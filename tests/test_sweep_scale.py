@@ -150,3 +150,17 @@ def test_workers_run_the_drivers_package_whatever_the_working_directory_holds(tm
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
     assert len((tmp_path / "sw" / "runs.csv").read_text().splitlines()) == 5
+
+
+def test_batch_sizes_never_exceed_the_agent_limit_and_cover_every_point():
+    """The minimum batch size never overrides the agent limit (the scorecard's 64-agent batches once held 96)."""
+    from consensus_mj.sim.sweep import batch_sizes
+
+    for count in (1, 2, 3, 7, 47, 48, 256, 1000):
+        for agents in (1, 3, 4, 16):
+            for workers in (1, 2, 3):
+                for limit in (16, 64, 512):
+                    sizes = batch_sizes(count, agents=agents, workers=workers, agents_per_batch=limit)
+                    assert sum(sizes) == count and min(sizes) >= 1, (count, agents, workers, limit, sizes)
+                    assert max(sizes) <= max(1, limit // agents), (count, agents, workers, limit, sizes)
+    assert batch_sizes(47, agents=4, workers=2, agents_per_batch=64) == [12, 12, 12, 11]  # whole rounds of 2

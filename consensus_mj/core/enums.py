@@ -106,7 +106,8 @@ class Omitted(StrEnum):
     NO_CQLF_NEEDED = "not needed"
     LAW_NOT_COVERED = "the law declares no linear map (a user's 'python' law): nothing to certify"
     UNSTABLE_LOOP = "the loop is not (mean-square) stable: nothing stationary to predict"
-    NOT_SETTLED = "the stationary covariance did not settle within the iteration limit (the loop is at its stability limit)"
+    NOT_SETTLED = ("the second moment did not settle within the iteration limit (a loop near or beyond its mean-square "
+                   "stability limit)")
 
 
 class Coverage(StrEnum):

@@ -429,7 +429,8 @@ def batch_sizes(count: int, *, agents: int, workers: int, agents_per_batch: int)
     floor = min(cap, max(1, MIN_AGENTS_PER_BATCH // agents))
     rounds = max(MIN_ROUNDS, -(-count // (workers * cap)))
     rounds = max(1, min(rounds, count // (workers * floor)))
-    batches = min(count, workers * rounds)
+    needed = -(-count // cap)  # the agent limit holds whatever the minimum size asked: whole rounds of it
+    batches = min(count, workers * max(rounds, -(-needed // workers)))
     base, extra = divmod(count, batches)
     return [base + 1] * extra + [base] * (batches - extra)
 
