@@ -54,8 +54,10 @@ COLUMNS = ("law", "disturbance", "runs", "rms_after_transient_p50", "rms_after_t
 SCORECARD_CSV = "scorecard.csv"
 SCORECARD_PNG = "scorecard.png"
 # Agents per packed simulation: small enough that the costly cells (turbulence is evaluated mode by mode at every
-# agent) are split over the workers instead of landing in one batch.
-SCORECARD_AGENTS_PER_BATCH = 64
+# agent) are split over the workers instead of landing in one batch (the rounds of equal batches split every
+# structure over the workers too). The paper case's 256 runs on 2 workers: 1 min 7 s at 96, 1 min 11 s at 128,
+# 1 min 16 s at 64 (smaller packed models cost more per run).
+SCORECARD_AGENTS_PER_BATCH = 96
 
 
 @dataclass(frozen=True)
