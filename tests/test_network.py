@@ -274,6 +274,7 @@ def test_an_unstable_impaired_loop_is_refused_in_one_line_without_numpy_warnings
     assert "controller.gamma: 100 is not below" in proc.stderr
 
 
+@pytest.mark.slow
 def test_analyze_without_the_scan_gives_a_lossy_loop_the_verdict_the_gate_gives():
     """analyze (full proof, no --network) once called a mean-square stable lossy loop unproven ('not below n/a')."""
     from consensus_mj.io.report import analyze_text

@@ -194,24 +194,30 @@ def test_plot_writes_figures_only_into_a_directory_of_its_own(small_run, tmp_pat
     assert os.listdir(elsewhere) == [] and sorted(os.listdir(run / "figures")) == left
 
 
-def test_a_resume_into_a_run_directory_is_refused_and_changes_nothing(tmp_path):
+def test_a_resume_into_a_run_directory_is_refused_and_changes_nothing(tmp_path, capsys):
     """A run directory has a provenance.json but no sweep in it: --resume has nothing to resume there."""
+    from consensus_mj.cli import main
+
     run_dir = tmp_path / "a-run"
-    assert _cli(tmp_path, "run", "fixed-ring", "--plant", "ideal", "--duration", "1", "--no-record", "--out",
-                str(run_dir)).returncode == 0
+    assert main(["run", "fixed-ring", "--plant", "ideal", "--duration", "1", "--no-record", "-q", "--out", str(run_dir)]) == 0
     before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
-    proc = _cli(tmp_path, "sweep", "paper-case2-dobc", "--plant", "ideal", "--seeds", "1", "--resume", "--out", str(run_dir))
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
-    assert "exists and is not a sweep directory" in proc.stderr
+    capsys.readouterr()
+    assert main(["sweep", "paper-case2-dobc", "--plant", "ideal", "--seeds", "1", "--resume", "--out", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "exists and is not a sweep directory" in err, err
     assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before
 
 
-def test_a_run_the_gate_refuses_leaves_no_directory_behind(tmp_path):
+def test_a_run_the_gate_refuses_leaves_no_directory_behind(tmp_path, capsys, monkeypatch):
     """The lock's directories (runs/, or --out's missing parents) are removed again when nothing was written."""
+    from consensus_mj.cli import main
+
     text = (scenarios_dir() / "paper-case2-dobc.toml").read_text().replace("gamma = 2.0", "gamma = 100.0")
     assert "gamma = 100.0" in text
     (tmp_path / "g.toml").write_text(text)
+    monkeypatch.chdir(tmp_path)
     for out in ([], ["--out", "a/b/c"]):
-        proc = _cli(tmp_path, "run", "g.toml", "--plant", "ideal", *out)
-        assert proc.returncode == 2 and "not below the sampled-data schedule bound" in proc.stderr, proc.stderr
+        assert main(["run", "g.toml", "--plant", "ideal", *out]) == 2
+        err = capsys.readouterr().err
+        assert "not below the sampled-data schedule bound" in err, err
         assert sorted(p.name for p in tmp_path.iterdir()) == ["g.toml"]
