@@ -268,6 +268,14 @@ def check(args, signals, argv: list[str]) -> int:
 # -------------------------------------------------------------------- sweep --
 
 
+def _add_executor_arguments(parser) -> None:
+    """Where the batches run: ``--workers`` (local processes) or ``--scheduler`` (Dask): sweep and scorecard alike."""
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="local worker processes (default: CPU count; 1 runs in this process)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run the batches on a Dask distributed cluster (tcp://HOST:PORT)")
+
+
 def add_sweep_parser(sub, common) -> None:
     sw = sub.add_parser("sweep", parents=[common], help="Monte-Carlo sweep: a scenario over seeds and swept keys")
     sw.add_argument("scenario", help="path or bundled name")
@@ -275,9 +283,7 @@ def add_sweep_parser(sub, common) -> None:
     sw.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2,...",
                     help="sweep a key path of the file format over values (repeatable: the sweep is the product)")
     sw.add_argument("--plant", help="override every point's plant.kind")
-    sw.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                    help="local worker processes (default: CPU count; 1 runs in this process)")
-    sw.add_argument("--scheduler", metavar="ADDRESS", help="run the batches on a Dask distributed cluster (tcp://HOST:PORT)")
+    _add_executor_arguments(sw)
     sw.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-sweep/)")
     sw.add_argument("--resume", action="store_true", help="keep the rows of DIR/runs.csv and run only the missing points")
     sw.add_argument("--force", action="store_true", help="replace an existing sweep directory")
@@ -466,9 +472,7 @@ def add_scorecard_parser(sub, common) -> None:
                                            "mismatch, turbulence, gust and the [scorecard.variants])")
     sc.add_argument("--seeds", help="seeds: 1-16, 1,5,9 or 3 (default the scenario's [scorecard] seeds, 1-16)")
     sc.add_argument("--plant", help="override every run's plant.kind")
-    sc.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                    help="local worker processes (default: CPU count; 1 runs in this process)")
-    sc.add_argument("--scheduler", metavar="ADDRESS", help="run the batches on a Dask distributed cluster (tcp://HOST:PORT)")
+    _add_executor_arguments(sc)
     sc.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-scorecard/)")
     sc.add_argument("--resume", action="store_true", help="keep the rows of DIR/runs.csv and run only the missing runs")
     sc.add_argument("--force", action="store_true", help="replace an existing scorecard directory")

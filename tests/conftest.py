@@ -38,3 +38,13 @@ def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 def complex_hurwitz(coefficients: np.ndarray) -> bool:
     """All roots of a (complex) polynomial strictly in the left half plane."""
     return bool(np.all(np.roots(coefficients).real < 0))
+
+
+def require_gl() -> None:
+    """Skip the test unless MuJoCo can render offscreen here (the reason: probe's one line)."""
+    from consensus_mj.io.video import RenderFailed, probe
+
+    try:
+        probe()
+    except RenderFailed as error:
+        pytest.skip(str(error))

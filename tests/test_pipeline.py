@@ -18,7 +18,8 @@ from consensus_mj.io.report import fmt_number as _num, table as _table
 from consensus_mj.io.rundir import RunDirectory
 from consensus_mj.resources import scenarios_dir
 from consensus_mj.sim.events import EventKind
-from consensus_mj.sim.pipeline import execute, prepare, simulate
+from consensus_mj import simulate
+from consensus_mj.sim.pipeline import execute, prepare
 from conftest import ROOT, run_cli
 
 

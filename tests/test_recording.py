@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
+from conftest import require_gl
 from rundirs import write_run_dir
 
 from consensus_mj.core.enums import EventKind, LawKind, Omitted, RunStatus
@@ -418,12 +419,9 @@ def test_wheeled_robots_are_drawn_as_boxes_turning_with_their_heading(tmp_path):
 def test_render_writes_a_decodable_video_into_a_valid_recording(tmp_path):
     av = pytest.importorskip("av")
     from consensus_mj.io.recording import add_videos
-    from consensus_mj.io.video import RenderFailed, probe, render_videos
+    from consensus_mj.io.video import render_videos
 
-    try:
-        probe()
-    except RenderFailed as error:
-        pytest.skip(str(error))
+    require_gl()
     prepared = prepare("paper-case2-dobc", duration=2)
     plant = make_plant(prepared)
     result = execute(prepared, plant=plant)

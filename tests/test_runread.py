@@ -8,6 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import require_gl
 from rundirs import write_run_dir
 
 from consensus_mj.core.enums import LawKind, PlantKind, RunStatus
@@ -128,12 +129,9 @@ def test_a_missing_directory_is_one_line(tmp_path):
 
 
 def test_render_refuses_a_corrupt_run_directory_in_one_line(good_run, tmp_path):
-    from consensus_mj.io.video import RenderFailed, probe, render_videos
+    from consensus_mj.io.video import RenderFailed, render_videos
 
-    try:
-        probe()
-    except RenderFailed as error:
-        pytest.skip(str(error))
+    require_gl()
     bad = _copy(good_run, tmp_path)
     (bad / "model.xml").write_text("<mujoco/>")  # past the plant check: the reader refuses
     (bad / "metrics.json").write_text("[]")

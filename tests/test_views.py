@@ -12,6 +12,7 @@ from consensus_mj.io.scene import (GRAPH_MAX_DRAWN, dashes, edge_clearance, foll
 from consensus_mj.model.topology import Graph
 from consensus_mj.resources import bundled_scenario_names
 from consensus_mj.spec.setup import realize
+from conftest import require_gl
 
 
 def _edges(graph: Graph):
@@ -122,12 +123,8 @@ def test_a_failed_render_keeps_the_recording_and_the_status(tmp_path, monkeypatc
 def test_a_wheeled_run_renders_with_its_overlay(tmp_path):
     av = pytest.importorskip("av")
     from consensus_mj.cli import main
-    from consensus_mj.io.video import RenderFailed, probe
 
-    try:
-        probe()
-    except RenderFailed as error:
-        pytest.skip(str(error))
+    require_gl()
     out = tmp_path / "dd"
     assert main(["run", "diffdrive-team", "--duration", "1", "--render", "--render-size", "320x180", "--render-fps", "5",
                  "--out", str(out)]) == 0

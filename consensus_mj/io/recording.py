@@ -702,13 +702,17 @@ def _constant(log: _Logger, name: str, value: float, *, color: np.ndarray, label
     log.series(name, np.full(len(log.t), value), colors=[_rgba(color)], labels=[label], widths=[width])
 
 
+def _shown_agents(agents: int) -> tuple[list[int], list, list[str]]:
+    """The agents the plots draw (the first :data:`PLOTTED_AGENTS`), their colours and legend names."""
+    colors = agent_colors(agents)
+    shown = list(range(min(agents, PLOTTED_AGENTS)))
+    return shown, [_rgba(colors[i]) for i in shown], [f"agent {i + 1}" for i in shown]
+
+
 def _axis_plots(log: _Logger, setup: Setup, result: RunResult, a: int, axis: str) -> None:
     """The time series of one axis; each entity's lines are the shown agents, with the references first."""
     s = setup.scenario
-    colors = agent_colors(s.agents)
-    shown = list(range(min(s.agents, PLOTTED_AGENTS)))
-    agent_rgba = [_rgba(colors[i]) for i in shown]
-    names = [f"agent {i + 1}" for i in shown]
+    shown, agent_rgba, names = _shown_agents(s.agents)
     thin = [1.5] * len(shown)
     error = result.x[:, :, a] - result.x_ref[:, None, a]  # (T, n)
     v0 = setup.reference.velocity_at(result.t)[:, a]
@@ -735,10 +739,8 @@ def _axis_plots(log: _Logger, setup: Setup, result: RunResult, a: int, axis: str
 def _observer_axis_plots(log: _Logger, setup: Setup, result: RunResult, a: int, axis: str) -> None:
     """d (once when the team shares it) and each agent's d_hat; d - d_hat per agent and the team rms (DOBC runs)."""
     s = setup.scenario
-    colors = agent_colors(s.agents)
-    shown = list(range(min(s.agents, PLOTTED_AGENTS)))
-    agent_rgba = [_rgba(colors[i]) for i in shown]
-    names = [f"agent {i + 1}" for i in shown]
+    shown, agent_rgba, names = _shown_agents(s.agents)
+    colors = agent_colors(s.agents)  # d per agent, translucent
     d, d_hat = result.d[:, :, a], result.d_hat[:, :, a]
     if _common(d):
         truth, truth_colors, truth_names = d[:, :1], [_rgba(TEAM_RMS_COLOR)], [f"d, every agent ({axis})"]

@@ -43,7 +43,7 @@ from .userlaw import check_declared_map
 log = logging.getLogger(__name__)
 
 __all__ = ["Prepared", "prepare", "prepare_setup", "apply_overrides", "make_plant", "make_controller", "execute",
-           "execute_batch", "simulate", "compare", "require_observer", "batch_key", "API_LABELS", "FLAG_LABELS"]
+           "execute_batch", "compare", "require_observer", "batch_key", "API_LABELS", "FLAG_LABELS"]
 
 # What the user typed for each overridable key, by entry point (errors name it).
 API_LABELS = {"plant.kind": "keyword plant", "seed": "keyword seed", "duration": "keyword duration"}
@@ -413,33 +413,6 @@ def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int
 def execute(prepared: Prepared, **options) -> RunResult:
     """Run one prepared scenario (a batch of one); options as :func:`execute_batch`."""
     return execute_batch([prepared], **options)[0]
-
-
-def simulate(scenario: Scenario | str | Path, plant: str | None = None, *, allow_unproven: bool = False,
-             seed: int | None = None, duration: float | None = None, dobc: bool = True,
-             readable_controller: bool = False) -> RunResult:
-    """Run a scenario and return its arrays and metrics (the Python API).
-
-    Parameters
-    ----------
-    scenario : Scenario, str or Path
-        A loaded scenario, a path, or a bundled scenario's name.
-    plant : {"ideal", "mujoco"} or None
-        None uses the scenario's ``plant.kind``.
-    allow_unproven : bool
-        Run a law the gate refuses.
-    seed, duration : optional overrides
-    dobc : bool
-        False runs law (7) without the observer (gated on its own certificate).
-
-    Returns
-    -------
-    RunResult
-        ``t (T,)``, ``x, v, u, d, d_hat (T, n, A)``, ``x_ref (T, A)``,
-        ``mode (T,)``, ``status`` and ``metrics`` (:class:`RunMetrics`).
-    """
-    prepared = prepare(scenario, plant=plant, seed=seed, duration=duration, dobc=dobc, allow_unproven=allow_unproven)
-    return execute(prepared, readable_controller=readable_controller)
 
 
 def compare(prepared: Prepared, *, plant: Plant | None = None, progress: Callable[[str, int], None] | None = None,
