@@ -11,7 +11,10 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
-__all__ = ["scenarios_dir", "models_dir", "bundled_scenario", "bundled_scenario_names"]
+__all__ = ["scenarios_dir", "models_dir", "bundled_scenario", "bundled_scenario_names", "ROBOT_FILE_NAMES", "robot_file"]
+
+# The MJCF file of each bundled robot (``plant.robot``), in models/.
+ROBOT_FILE_NAMES = {"point_mass": "point_mass_robot.xml", "planar": "planar_robot.xml", "diff_drive": "diff_drive_robot.xml"}
 
 
 def _data_dir(name: str) -> Path:
@@ -44,3 +47,9 @@ def bundled_scenario(name: str) -> Path | None:
     if name not in bundled_scenario_names():
         return None
     return scenarios_dir() / f"{name}.toml"
+
+
+def robot_file(robot: str) -> Path:
+    """The MJCF file of ``plant.robot``: a bundled robot's in models/, else the (settled, absolute) path itself."""
+    name = ROBOT_FILE_NAMES.get(robot)
+    return models_dir() / name if name is not None else Path(robot)

@@ -16,6 +16,7 @@ __all__ = [
     "ScheduleKind",
     "Omitted",
     "Coverage",
+    "Element",
 ]
 
 
@@ -116,3 +117,14 @@ class Coverage(StrEnum):
     EXACT = "exact"  # the ideal plant: the loop map is the run
     SERVO = "servo"  # MuJoCo point masses: velocity servo at the physics step, modelled exactly
     NOT_COVERED = "not covered"  # planar, wheeled and user robots: the ideal plant's numbers
+
+
+class Element(StrEnum):
+    """Something that acts in a run and that the certificate does not model (``verdict.uncovered``, ``verdict.acted``)."""
+
+    ROBOT_DYNAMICS = "robot dynamics"  # planar, wheeled and user robots: certified as the ideal plant's kinematics
+    DRIVE_LIMITS = "drive limits"  # wheel torque, wheel speed and yaw rate of the wheeled robot
+    SERVO_LIMIT = "servo force limit"  # the point masses' velocity servo at its force range
+    CONTACT_FORCES = "contact forces"  # robot-robot contacts (plant.contacts = true)
+    SAFETY_FILTER = "safety filter"  # the barrier filter changed a command
+    ABSTRACT_AGENTS = "abstract agents"  # plant.contacts = false: robots pass through each other (not bodies)

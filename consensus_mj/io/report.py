@@ -13,7 +13,7 @@ import numpy as np
 from ..core.enums import Omitted
 from ..model.certificate import Certificate, GainBound, NetworkFacts
 from ..sim.proof import LAW_NAMES, fmt_bound, verdict_text
-from ..sim.results import RunResult, to_json
+from ..sim.results import RunMetrics, RunResult, to_json
 
 __all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number"]
 
@@ -211,10 +211,11 @@ def summary_text(result: RunResult) -> str:
     m = result.metrics
     tr, dist = m.tracking, m.disturbance
     w = m.transient_s
+    error = "x - delta - x0" if m.formation is not None else "x - x0"  # a formation: the error the law tracks
     rows = [
-        [f"rms |x - x0| after {w:g} s [m]", fmt_number(tr.rms_after_transient),
+        [f"rms |{error}| after {w:g} s [m]", fmt_number(tr.rms_after_transient),
          *[fmt_number(tr.per_axis[a].rms_after_transient) for a in m.axes]],
-        ["max |x - x0| at the end [m]", fmt_number(tr.max_abs_final), *[fmt_number(tr.per_axis[a].max_abs_final) for a in m.axes]],
+        [f"max |{error}| at the end [m]", fmt_number(tr.max_abs_final), *[fmt_number(tr.per_axis[a].max_abs_final) for a in m.axes]],
         [f"rms |d - dhat| after {w:g} s [m/s]", fmt_number(dist.rms_estimation_error_after_transient),
          *[fmt_number(dist.per_axis_rms_estimation_error[a]) for a in m.axes]],
         [f"settling time ({tr.settling_tolerance:g} m) [s]", fmt_number(tr.settling_time, ".2f"), *["" for _ in m.axes]],
@@ -225,7 +226,33 @@ def summary_text(result: RunResult) -> str:
     steps = f"{m.control_steps} control steps" + (f", {m.physics_steps} physics steps" if m.physics_steps is not None else "")
     rtf = fmt_number(m.real_time_factor, ".0f")
     lines.append(f"  {steps}, wall {m.wall_time_s:.2f} s ({rtf}x real time)")
+    lines += [f"  {line}" for line in bodies_lines(m)]
     for event in result.events:
         if event.kind.value in ("diverged", "interrupted", "error", "warning"):
             lines.append(f"  {event.text} at t = {event.t:.2f} s")
     return "\n".join(lines)
+
+
+def bodies_lines(m: RunMetrics) -> list[str]:
+    """The run's bodies (clearance, contacts, the filter) and its verdict's claim, a line each."""
+    lines = []
+    sf = m.safety
+    if sf is not None and m.agents > 1 and sf.min_clearance is not None:
+        where = f"agents {sf.min_clearance_agents[0]} and {sf.min_clearance_agents[1]}" if sf.min_clearance_agents else ""
+        contacts = (f"{sf.contact_periods} control period(s) with contacts" if sf.contact_source == "mujoco contacts" else
+                    f"{sf.contact_periods} control period(s) with shells overlapping (abstract agents: they pass through "
+                    "each other)")
+        lines.append(f"bodies: min clearance {sf.min_clearance:.4g} m ({where} at t = {sf.min_clearance_t:.2f} s, "
+                     f"at {sf.measured_at}), {contacts}")
+        if sf.filter_enabled:
+            fraction = fmt_number(100 * (sf.filter_active_fraction or 0.0), ".1f")
+            lines.append(f"safety filter (radius {sf.radius:.3g} m): changed commands in {sf.filter_active_periods} control "
+                         f"period(s) ({fraction} %), correction {sf.filter_correction_integral:.3g} m, infeasible "
+                         f"{sf.infeasible_steps}, deadlocks {sf.deadlocks}")
+    v = m.verdict
+    if v is not None:
+        acted = "; ".join(f"{a.element} in {a.periods} period(s) from t = {a.first_t:.2f} s" if a.first_t is not None
+                          else f"{a.element} in {a.periods} period(s)" for a in v.acted)
+        lines.append(f"verdict: {v.claim}" + (f": outside the certificate, {acted}" if acted else "")
+                     + f" (covers: {v.coverage})")
+    return lines

@@ -14,7 +14,8 @@ from enum import StrEnum
 
 import numpy as np
 
-from ..core.enums import Coverage, Intersample, LawKind, Omitted, ScheduleKind
+from ..core.enums import Coverage, Element, Intersample, LawKind, Omitted, ScheduleKind
+from .safety import SafetyDesign
 
 __all__ = [
     "ModeFacts",
@@ -27,6 +28,7 @@ __all__ = [
     "ProblemKind",
     "Problem",
     "Verdict",
+    "Uncovered",
     "NetworkFacts",
     "NoiseFacts",
     "Certificate",
@@ -252,9 +254,21 @@ class Problem:
 
 @dataclass(frozen=True)
 class Verdict:
+    """``proven`` is about the certified loop (``coverage``); ``uncovered`` names what may act in a run outside it."""
+
     proven: bool
     basis: Basis | None
     problems: tuple[Problem, ...]
+    coverage: Coverage = Coverage.EXACT
+    uncovered: tuple["Uncovered", ...] = ()
+
+
+@dataclass(frozen=True)
+class Uncovered:
+    """One element of a run the certificate does not model, and what follows (``verdict.uncovered``)."""
+
+    element: Element
+    text: str
 
 
 @dataclass(frozen=True)
@@ -274,6 +288,7 @@ class Certificate:
     verdict: Verdict
     network: NetworkFacts | None = None
     noise: NoiseFacts | None = None
+    safety: SafetyDesign | None = None  # the safety filter's design, when the run filters its commands
 
     @property
     def proven(self) -> bool:

@@ -162,6 +162,10 @@ class CompiledLaw:
     coefficients: DOBCCoefficients
     velocity_state: np.ndarray
     shift: np.ndarray
+    # How the carried state moves per unit of (applied - computed) command: a law that measures what it applied
+    # (the DOBC's observer, the ESO's prediction) is told when a safety filter changed its command, so that it
+    # does not take the change for a disturbance. None: the law ignores it (law (7), PI, a user's law).
+    applied_input: np.ndarray | None = None
     _views: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
@@ -293,8 +297,13 @@ def _compile(spec: LawSpec) -> CompiledLaw:
     _check_shift(M, shift, q)
     for array in (velocity, shift):
         array.setflags(write=False)
+    # zeta_k carries gK (y_k + h u_k) / h; p_k (the leader-velocity estimate) takes the applied command too
+    # (back-calculation: an integrator that does not wind up while a filter holds the robot back).
+    applied = np.concatenate([[1.0], co.gK])
+    if applied is not None:
+        applied.setflags(write=False)
     return CompiledLaw(spec=spec, M=M, init=init, exogenous=exogenous, state_names=names, coefficients=co,
-                       velocity_state=velocity, shift=shift)
+                       velocity_state=velocity, shift=shift, applied_input=applied)
 
 
 def _law7_rows(co: DOBCCoefficients, width: int, q: int) -> dict[str, np.ndarray]:
@@ -306,15 +315,15 @@ def _law7_rows(co: DOBCCoefficients, width: int, q: int) -> dict[str, np.ndarray
 
 
 def _finish(spec: LawSpec, co: DOBCCoefficients, rows: list[np.ndarray], exogenous: tuple[str, ...], *,
-            init: np.ndarray, names: tuple[str, ...], shift: np.ndarray) -> CompiledLaw:
+            init: np.ndarray, names: tuple[str, ...], shift: np.ndarray, applied: np.ndarray | None = None) -> CompiledLaw:
     M = np.vstack(rows)
     q = len(names)
     velocity = np.eye(q)[0]
     _check_shift(M, shift, q)
-    for array in (M, init, velocity, shift):
+    for array in (M, init, velocity, shift) + ((applied,) if applied is not None else ()):
         array.setflags(write=False)
     return CompiledLaw(spec=spec, M=M, init=init, exogenous=exogenous, state_names=names, coefficients=co,
-                       velocity_state=velocity, shift=shift)
+                       velocity_state=velocity, shift=shift, applied_input=applied)
 
 
 def _compile_pi(spec: LawSpec) -> CompiledLaw:
@@ -384,7 +393,8 @@ def _compile_eso(spec: LawSpec) -> CompiledLaw:
     u = r["u7"] - dhat
     xbar = xhat + spec.h * u + spec.h * dhat
     return _finish(spec, co, [r["p_next"], xbar, dhat, u, r["v"], dhat], exogenous, init=np.array([0.0, 1.0, 0.0]),
-                   names=("p", "xbar", "dhat"), shift=np.array([0.0, 1.0, 0.0]))
+                   names=("p", "xbar", "dhat"), shift=np.array([0.0, 1.0, 0.0]),
+                   applied=np.array([0.0, spec.h, 0.0]))  # xbar_k predicts with h u_k
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ import numpy as np
 from ..colors import LEADER_COLOR, agent_colors
 from ..core.enums import PlantKind, Robot, WindTarget
 from ..model.exosystem import Exosystem, expm_and_integral
+from ..model.formation import nearest_pairs
 from ..resources import models_dir
 from ..spec.scenario import ScenarioError
 from ..spec.robot import check_robot
@@ -50,7 +51,8 @@ from . import ROBOT_FILE_NAMES
 from .base import Teams, extra_wind
 from .drive import WHEEL_SPEED_LIMIT, YAW_RATE_LIMIT, wheel_speed_targets
 
-__all__ = ["build_team_xml", "MujocoPlant", "DiffDrivePlant", "ROBOT_FILES", "ActuatorLimits"]
+__all__ = ["build_team_xml", "MujocoPlant", "DiffDrivePlant", "ROBOT_FILES", "ActuatorLimits", "BodyWatch",
+           "MAX_CONTACT_TEAMS"]
 
 ROBOT_FILES = {Robot(name): file for name, file in ROBOT_FILE_NAMES.items()}
 DIFF_DRIVE = Robot.DIFF_DRIVE
@@ -113,6 +115,7 @@ def build_team_xml(
     handle_offset: float | None = None,
     wheel_kv: float | None = None,
     friction: float | None = None,
+    team_size: int | None = None,
 ) -> str:
     """MJCF text of a team: the arena plus one copy of the robot per agent.
 
@@ -129,6 +132,12 @@ def build_team_xml(
         Physics timestep [s].
     contacts : bool
         Robot-robot contacts.
+    team_size : int, optional
+        Robots per team when ``positions`` holds several teams side by side
+        (a packed batch): with contacts, each team's shells get a collision
+        bit of their own (``contype = conaffinity = 4 << (team % 30)``), so
+        robots touch their teammates and never another team's copies; at
+        most :data:`MAX_CONTACT_TEAMS` teams.
     leader_position : ndarray, shape (2,), optional
         Where to put the leader marker (a contact-free mocap body at x0(0); the
         recordings show the moving leader).
@@ -169,6 +178,8 @@ def build_team_xml(
     body_template = _find(template, "worldbody/body[@name='robot']")
     _scale_mass(body_template, mass, params)
     _add_robots(arena, template, body_template, positions, params)
+    if contacts and team_size is not None:
+        _team_collision_bits(_find(arena, "worldbody"), positions.shape[0], team_size)
     worldbody = _find(arena, "worldbody")
     leader = np.zeros(2) if leader_position is None else np.asarray(leader_position, dtype=float)
     leader_body = ET.SubElement(worldbody, "body", name="leader", mocap="true", pos=f"{_num(leader[0])} {_num(leader[1])} 0.25")
@@ -260,6 +271,22 @@ def _add_robots(arena: ET.Element, template: ET.Element, body_template: ET.Eleme
             new.set("name", prefix + (act.get("name") or "")[len("robot") :])
             new.set("joint", prefix + (act.get("joint") or "")[len("robot") :])
             actuators.append(new)
+
+
+MAX_CONTACT_TEAMS = 30  # collision bits 2..31 (bit 1 is the floor's): one per team of a packed batch with contacts
+
+
+def _team_collision_bits(worldbody: ET.Element, robots: int, team_size: int) -> None:
+    """Give each team's robot geoms that collide by default its own collision bit (see :func:`build_team_xml`)."""
+    if robots // max(team_size, 1) > MAX_CONTACT_TEAMS:
+        raise ValueError(f"at most {MAX_CONTACT_TEAMS} teams with contacts share one model, got {robots // team_size}")
+    for i in range(robots):
+        bit = str(4 << ((i // team_size) % MAX_CONTACT_TEAMS))
+        body = _find(worldbody, f"body[@name='agent_{i + 1}']")
+        for geom in body.iter("geom"):
+            if geom.get("contype") is None and geom.get("class") is None:  # the class default: robot-robot contacts
+                geom.set("contype", bit)
+                geom.set("conaffinity", bit)
 
 
 def _aim_camera(camera: ET.Element, frame: tuple[np.ndarray, np.ndarray]) -> None:
@@ -467,6 +494,45 @@ class ActuatorLimits:
         return np.any(hit, axis=1) if hit.any() else None
 
 
+class BodyWatch:
+    """Smallest centre distance and robot-robot contacts of ``B`` teams of ``n`` robots, physics step by step."""
+
+    def __init__(self, model, body_ids: np.ndarray, teams: int, size: int) -> None:
+        root = model.body_rootid
+        agent = np.full(model.nbody, -1, dtype=np.int64)
+        agent[np.asarray(body_ids)] = np.arange(len(body_ids))
+        self.geom_agent = agent[root[model.geom_bodyid]]  # robot (team-major) of each geom, -1: not a robot's
+        self.teams, self.size = teams, size
+        self._clear()
+
+    def _clear(self) -> None:
+        B = self.teams
+        self.distance = np.full(B, np.inf)
+        self.i, self.j = np.full(B, -1, dtype=np.int64), np.full(B, -1, dtype=np.int64)
+        self.contact = np.zeros(B, dtype=bool)
+        self.pair = np.full((B, 2), -1, dtype=np.int64)
+
+    def observe(self, positions: np.ndarray, data) -> None:
+        distance, i, j = nearest_pairs(positions)
+        closer = distance < self.distance
+        if closer.any():
+            self.distance = np.where(closer, distance, self.distance)
+            self.i, self.j = np.where(closer, i, self.i), np.where(closer, j, self.j)
+        if data.ncon:
+            robots = self.geom_agent[np.asarray(data.contact.geom[: data.ncon])]  # (ncon, 2)
+            touching = (robots >= 0).all(axis=1) & (robots[:, 0] != robots[:, 1])
+            for a, b in robots[touching]:
+                team = int(a) // self.size
+                if not self.contact[team]:
+                    self.contact[team] = True
+                    self.pair[team] = sorted((int(a) % self.size, int(b) % self.size))
+
+    def report(self) -> tuple:
+        out = (self.distance, self.i, self.j, self.contact, self.pair)
+        self._clear()
+        return out
+
+
 class MujocoPlant:
     """MuJoCo teams behind :class:`~consensus_mj.plants.base.Plant`.
 
@@ -509,7 +575,7 @@ class MujocoPlant:
         try:
             self.model_xml = build_team_xml(robot=config.robot, positions=origin, kv=config.kv, mass=config.mass,
                                             timestep=config.timestep, contacts=config.contacts, leader_position=path[0],
-                                            frame=frame)
+                                            frame=frame, team_size=n)
             self.model = compile_model(self.model_xml)
         except ValueError as error:  # a bad template, or MuJoCo refusing the model
             raise ScenarioError(f"{teams.source}: plant.robot: {' '.join(str(error).split())}", where=teams.source,
@@ -579,6 +645,8 @@ class MujocoPlant:
         self.physics_steps = 0
         self._stepper.reset()
         self._warnings = np.array(self._warning_counts(), dtype=np.int64)
+        if self._watch is not None:
+            self._watch.report()  # forget what an earlier run of this plant saw
 
     def positions(self) -> np.ndarray:
         """Robot positions, shape (B, n, A): a view of ``qpos``, valid until the next step."""
@@ -649,11 +717,17 @@ class MujocoPlant:
         known then too): whichever path steps them, no force is computed
         between two physics steps.
         """
+        model, data, step, out = self.model, self.data, mujoco.mj_step, self._wind_out
+        if self._watch is not None:  # clearance and contacts at every physics step: one step at a time
+            for force in forces:
+                out.set(force)
+                step(model, data)
+                self._watch.observe(self.positions(), data)
+            return
         if self.hold_path == "rollout":
             self._stepper.applied[...] = forces
             self._stepper.hold()
             return
-        model, data, step, out = self.model, self.data, mujoco.mj_step, self._wind_out
         if self.hold_path == "auto" and self._steady:  # every substep's force is this one: MuJoCo loops
             out.set(forces[0])
             step(model, data, self.substeps)
@@ -667,6 +741,22 @@ class MujocoPlant:
         for force in forces:
             view[...] = force
             step(model, data)
+
+    _watch: "BodyWatch | None" = None
+
+    def watch_bodies(self) -> None:
+        """From now on, record the smallest centre distance and the robot-robot contacts at every physics step.
+
+        The holds are then stepped one physics step at a time (the same bits
+        as every other path). Read with :meth:`body_report`.
+        """
+        B, n, _ = self.batch
+        self._watch = BodyWatch(self.model, self.body_ids, B, n)
+
+    def body_report(self) -> tuple | None:
+        """Since the last call: per team the smallest centre distance (B,), its pair (B,), (B,), whether robots
+        touched (B,) and the first touching pair (B, 2); None when not watching."""
+        return None if self._watch is None else self._watch.report()
 
     def _steady_forcing(self) -> bool:
         """Every substep of every hold has the same force: no wind (its state is 0 and stays 0) or a constant one.
@@ -786,7 +876,7 @@ class DiffDrivePlant(MujocoPlant):
         try:
             self.model_xml = build_team_xml(
                 robot=DIFF_DRIVE, positions=origin, kv=config.kv, mass=config.mass, timestep=config.timestep,
-                contacts=config.contacts, leader_position=path[0], frame=frame, **params,
+                contacts=config.contacts, leader_position=path[0], frame=frame, team_size=n, **params,
             )
             self.model = compile_model(self.model_xml)
         except ValueError as error:
@@ -866,6 +956,8 @@ class DiffDrivePlant(MujocoPlant):
         self.physics_steps = 0
         self._stepper.reset()
         self._warnings = np.array(self._warning_counts(), dtype=np.int64)
+        if self._watch is not None:
+            self._watch.report()  # forget what an earlier run of this plant saw
         self._ex, self._ez = np.empty((n, 3)), np.empty((n, 3))
         self._rotation_at = -1  # physics step of the cached rotation columns
         self._handle_command = np.zeros(self.batch)

@@ -21,6 +21,7 @@ from ..control.protocol import Controller
 from ..core.enums import EventKind, RunStatus
 from ..core.errors import Interrupted
 from ..plants.base import Plant
+from .bodies import BodyGuard
 from .events import Event
 from .metrics import MetricsAccumulator
 
@@ -44,6 +45,7 @@ class LoopOutput:
     samples: int  # control samples completely taken
     wall_time_s: float
     saturation: "SaturationCounter | None" = None  # None: the plant reports no actuator limits
+    bodies: "BodyGuard | None" = None  # formation, safety filter, clearance and contacts (None: the loop had no body guard)
 
 
 class SampleBuffer:
@@ -60,16 +62,22 @@ class SampleBuffer:
     """
 
     def __init__(self, controller: Controller, *, n_samples: int, stride: int, headings: bool,
-                 metrics: MetricsAccumulator, t: np.ndarray, x_ref: np.ndarray) -> None:
+                 metrics: MetricsAccumulator, t: np.ndarray, x_ref: np.ndarray, bodies: BodyGuard | None = None) -> None:
         self.select, self.stride, self.metrics, self.t, self.x_ref = controller.select, stride, metrics, t, x_ref
         shape = tuple(controller.batch_shape)
         rows = min(BLOCK_SAMPLES, n_samples)
         self.block = np.zeros((rows,) + tuple(controller.output_shape))
         self.x = np.zeros((rows,) + shape)
+        # What the law tracks (formation frame: y - delta(t_k)) and what the plant was given, when they differ.
+        self.z = np.zeros((rows,) + shape) if bodies is not None and bodies.formation is not None else self.x
+        self.applied = np.zeros((rows,) + shape) if bodies is not None else None
+        self.nominal = np.zeros((rows,) + shape) if bodies is not None and bodies.filters else None
         self.d = np.zeros((rows,) + shape)
         self.heading = np.zeros((rows,) + shape[:2]) if headings else None
         capacity = (n_samples - 1) // stride + 2  # every stride-th sample, plus the last one
         self.stored = {key: np.zeros((capacity,) + shape) for key in STORED}
+        if self.nominal is not None:
+            self.stored["u_nominal"] = np.zeros((capacity,) + shape)
         if headings:
             self.stored["heading"] = np.zeros((capacity,) + shape[:2])
         self.index = np.zeros(capacity, dtype=np.int64)
@@ -82,8 +90,9 @@ class SampleBuffer:
         start = self.start
         span = slice(start, start + count)
         blocks = self.block[:count]
-        self.metrics.update(self.t[span], self.x[:count], self.x_ref[span], self.d[:count], self.select(blocks, "d_hat"),
-                            self.select(blocks, "u"))
+        commands = self.applied[:count] if self.applied is not None else self.select(blocks, "u")
+        self.metrics.update(self.t[span], self.z[:count], self.x_ref[span], self.d[:count], self.select(blocks, "d_hat"),
+                            commands)
         chosen = np.arange(start, start + count)
         chosen = chosen[chosen % self.stride == 0]
         if final and count and (start + count - 1) % self.stride:
@@ -93,6 +102,10 @@ class SampleBuffer:
         rows = chosen - start
         for key in ("v", "u", "d_hat"):
             self.stored[key][at] = self.select(self.block[rows], key)
+        if self.applied is not None:
+            self.stored["u"][at] = self.applied[rows]
+        if self.nominal is not None:
+            self.stored["u_nominal"][at] = self.nominal[rows]
         self.stored["x"][at] = self.x[rows]
         self.stored["d"][at] = self.d[rows]
         if self.heading is not None:
@@ -180,7 +193,8 @@ class Schedule:
 
 def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref: np.ndarray, metrics: MetricsAccumulator,
              stride: int = 1, divergence_limit: float, events: list[Event] | None = None,
-             progress: Callable[[int], None] | None = None, should_stop: Callable[[], str | None] | None = None) -> LoopOutput:
+             progress: Callable[[int], None] | None = None, should_stop: Callable[[], str | None] | None = None,
+             bodies: BodyGuard | None = None) -> LoopOutput:
     """Run ``controller`` on ``plant`` for ``len(schedule.modes) - 1`` hold intervals.
 
     Every control sample goes through ``metrics``; the arrays keep every
@@ -199,6 +213,10 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
     should_stop : callable, optional
         Polled every 50 ms of simulated time; a signal name (e.g. "SIGINT")
         ends the run as ``interrupted`` after the samples already checked.
+    bodies : BodyGuard, optional
+        The formation frame, the safety filter and the clearance and contact
+        record (:mod:`consensus_mj.sim.bodies`); the metrics and the
+        divergence check then see what the law tracks (the formation frame).
 
     Returns
     -------
@@ -210,10 +228,12 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
     h = schedule.control_period
     t = np.arange(n_steps + 1) * h
     plant.reset()
-    controller.reset(plant.positions())
+    if bodies is not None:
+        bodies.reset()
+    controller.reset(bodies.law_positions(0, plant.positions()) if bodies is not None else plant.positions())
     has_heading = plant.headings() is not None
     buffer = SampleBuffer(controller, n_samples=n_steps + 1, stride=stride, headings=has_heading, metrics=metrics, t=t,
-                          x_ref=x_ref)
+                          x_ref=x_ref, bodies=bodies)
     guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref)
     events = list(events or [])
     events.append(Event(0.0, EventKind.START, f"start in topology mode {schedule.names[modes[0]]!r}"))
@@ -222,7 +242,7 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
     state = _LoopState(check_every=max(1, int(round(CHECK_INTERVAL_S / h))), saturation=saturation)
     started = time.perf_counter()
     try:
-        _steps(controller, plant, buffer, guard, state, modes, schedule.names, t, events, progress, should_stop)
+        _steps(controller, plant, buffer, guard, state, modes, schedule.names, t, events, progress, should_stop, bodies)
     except Interrupted as stop:
         state.status, state.interrupted_by = RunStatus.INTERRUPTED, stop.signal_name
         events.append(Event(float(t[max(state.done - 1, 0)]), EventKind.INTERRUPTED, f"interrupted by {stop.signal_name}"))
@@ -236,7 +256,8 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
         progress(state.done)
     index, arrays = buffer.result()
     return LoopOutput(index=index, arrays=arrays, metrics=metrics, status=state.status, events=events,
-                      interrupted_by=state.interrupted_by, samples=state.done, wall_time_s=wall, saturation=saturation)
+                      interrupted_by=state.interrupted_by, samples=state.done, wall_time_s=wall, saturation=saturation,
+                      bodies=bodies)
 
 
 @dataclass
@@ -250,20 +271,30 @@ class _LoopState:
 
 
 def _steps(controller, plant, buffer: SampleBuffer, guard: DivergenceGuard, state: _LoopState, modes: list[int],
-           names: tuple[str, ...], t: np.ndarray, events: list[Event], progress, should_stop) -> None:
+           names: tuple[str, ...], t: np.ndarray, events: list[Event], progress, should_stop,
+           bodies: BodyGuard | None = None) -> None:
     """The loop proper (see :func:`run_loop`); ends by returning or raising Interrupted."""
     n_steps = len(modes) - 1
     update, positions, disturbance, advance, headings = (
         controller.update, plant.positions, plant.disturbance, plant.advance, plant.headings)
     heading = buffer.heading
     saturation = state.saturation
+    report = getattr(plant, "body_report", None)
+    u = None
     for k in range(n_steps + 1):
         j = k - buffer.start
         if k and modes[k] != modes[k - 1]:
             events.append(Event(float(t[k]), EventKind.SWITCH, f"switch to topology mode {names[modes[k]]!r}"))
         y = positions()
         buffer.x[j] = y
-        buffer.block[j] = update(k, y, modes[k])
+        if bodies is None:
+            buffer.block[j] = update(k, y, modes[k])
+        else:
+            if k:  # the hold that ended here
+                bodies.observe(k, y, report() if report is not None else None)
+            z = buffer.z[j] = bodies.law_positions(k, y)
+            buffer.block[j] = update(k, z, modes[k])
+            u = _body_command(bodies, buffer, k, j, y, z, controller, last=k == n_steps)
         buffer.d[j] = disturbance()
         if heading is not None:
             heading[j] = headings()
@@ -277,11 +308,35 @@ def _steps(controller, plant, buffer: SampleBuffer, guard: DivergenceGuard, stat
             buffer.flush(buffer.rows)
             if progress is not None:
                 progress(state.done)
+        command = controller.u if u is None else u
         if saturation is not None:
-            masks = plant.actuator_saturation(controller.u)  # the real actuator state, before the hold
+            masks = plant.actuator_saturation(command)  # the real actuator state, before the hold
             if masks is not None:
                 saturation.add(k, masks)
-        advance(controller.u)
+        advance(command)
+
+
+def _body_command(bodies: BodyGuard, buffer: SampleBuffer, k: int, j: int, y, z, controller, *, last: bool) -> np.ndarray:
+    """The command the plant gets from sample ``k`` (feedforward, filter), kept in the buffer; none is filtered at the end.
+
+    A law that measures what it applied (``CompiledLaw.applied_input``) is told how the filter changed its command.
+    """
+    law_u = controller.u
+    if last:
+        applied = nominal = law_u if bodies.formation is None else law_u + bodies.formation.hold_velocity(
+            k * bodies.h, bodies.h)
+    else:
+        nominal, applied = bodies.command(k, y, law_u, z)
+        told = bodies.applied_input
+        if told is not None and applied is not nominal:
+            change = applied - nominal
+            if change.any():
+                controller.state = controller.state + change[..., None] * told
+    assert buffer.applied is not None
+    buffer.applied[j] = applied
+    if buffer.nominal is not None:
+        buffer.nominal[j] = nominal
+    return buffer.applied[j]
 
 
 def _check(plant, buffer: SampleBuffer, guard: DivergenceGuard, state: _LoopState, t, events, j: int, should_stop) -> bool:
@@ -296,7 +351,7 @@ def _check(plant, buffer: SampleBuffer, guard: DivergenceGuard, state: _LoopStat
         events.append(Event(float(t[state.checked - 1]) if state.checked else 0.0, EventKind.DIVERGED, f"diverged: {warning}"))
         return True
     lo = state.checked - buffer.start
-    cut = guard.check(buffer.x[lo : j + 1], state.checked)
+    cut = guard.check(buffer.z[lo : j + 1], state.checked)  # what the law tracks (the formation frame)
     if cut is not None:
         state.status, (state.done, event) = RunStatus.DIVERGED, cut
         events.append(event)

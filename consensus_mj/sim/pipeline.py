@@ -28,11 +28,15 @@ from ..core.memo import IdentityMemo
 from ..model.certificate import Certificate
 from ..model.certify import TRANSIENT_WARNING_RATIO
 from ..model.closedloop import CompiledLoop
+from ..model.formation import Formation
 from ..plants.base import Plant, Teams
 from ..spec.scenario import ScenarioError, load_scenario
 from ..spec.schema import Scenario
+from ..spec.checks import footprint
 from ..spec.setup import Setup, realize
 from .events import Event
+from .bodies import BodyGuard
+from .bodymetrics import body_results
 from .loop import Schedule, run_loop
 from .metrics import MetricsAccumulator
 from .proof import compile_loop, gate, law_kind, prove, verdict_text
@@ -192,7 +196,7 @@ def batch_key(prepared: Prepared) -> tuple:
     return (plant, s.agents, tuple(s.axes), s.controller.control_period, s.duration, d.W.tobytes(), d.W.shape,
             d.C.tobytes(), _modes_digest(prepared.loop.modes), len(prepared.setup.graphs),
             s.metrics.divergence_limit, s.record_stride, repr([c.model_dump() for c in d.extra]),
-            network.active, network.delay) + sizes
+            network.active, network.delay, s.formation.offsets is not None, repr(s.safety.model_dump())) + sizes
 
 
 def _xi0(scenario: Scenario) -> np.ndarray:
@@ -321,11 +325,40 @@ def execute_batch(batch: Sequence[Prepared], *, plant: Plant | None = None, read
     schedule = Schedule(modes=batch[0].loop.modes, names=tuple(g.name for g in batch[0].setup.graphs),
                         control_period=float(s.controller.control_period))
     stride = s.record_stride if store else s.n_control_steps() + 1
+    bodies = body_guard(batch, x_ref)
+    if bodies.design is not None and getattr(controller, "state", None) is not None and p_law_applied(batch) is not None:
+        bodies.applied_input = p_law_applied(batch)
+    if bodies.design is not None or (s.plant.kind == PlantKind.MUJOCO and s.plant.contacts and s.agents > 1):
+        watch = getattr(plant, "watch_bodies", None)
+        if watch is not None:
+            watch()
+            bodies.watched = True
     out = run_loop(controller, plant, schedule=schedule, x_ref=x_ref, metrics=accumulator, stride=stride,
-                   divergence_limit=s.metrics.divergence_limit, progress=progress, should_stop=should_stop)
+                   divergence_limit=s.metrics.divergence_limit, progress=progress, should_stop=should_stop, bodies=bodies)
     log.debug("loop %.3f s, status %s", out.wall_time_s, out.status.value)
     counts = controller.counts() if isinstance(controller, NetworkController) else [None] * len(batch)
     return [_result(p, b, out, x_ref, plant, len(batch), counts[b]) for b, p in enumerate(batch)]
+
+
+def p_law_applied(batch: Sequence[Prepared]) -> np.ndarray | None:
+    """The batch's ``CompiledLaw.applied_input`` (None: the law does not measure what it applied, or is a user's)."""
+    loop = batch[0].loop
+    return None if loop.spec.kind == LawKind.PYTHON else loop.law.applied_input
+
+
+def body_guard(batch: Sequence[Prepared], x_ref: np.ndarray) -> BodyGuard:
+    """The batch's formation frame, safety filter and clearance record (:mod:`consensus_mj.sim.bodies`)."""
+    s = batch[0].scenario
+    n, h = s.n_control_steps(), float(s.controller.control_period)
+    formation = None
+    if s.formation.offsets is not None:
+        plane = (s.axes.index("x"), s.axes.index("y")) if {"x", "y"} <= set(s.axes) else None
+        formation = Formation(offsets=np.stack([p.scenario.formation.offsets for p in batch]),
+                              rate=np.array([p.scenario.formation.rotation_rate for p in batch]), plane=plane)
+    velocity = np.stack([p.setup.reference.sampled(h, n + 2)[1][: n + 1] for p in batch], axis=1)
+    return BodyGuard(formation=formation, design=batch[0].certificate.safety, footprint=footprint(s), leader_velocity=velocity,
+                     h=h, noise=s.sensing.position_noise, seeds=[p.setup.impairment_seed for p in batch],
+                     tolerance=np.array([p.scenario.metrics.settling_tolerance for p in batch]), x_ref=x_ref)
 
 
 def _network_metrics(p: Prepared, counts) -> NetworkMetrics | None:
@@ -388,8 +421,9 @@ def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int
     h = s.controller.control_period
     t = out.index * h
     saturation, warnings = saturation_metrics(out, b, h=h, agents=s.agents)
-    events = sorted(_start_events(p) + list(out.events) + warnings, key=lambda e: e.t)
     tracking, disturbance = out.metrics.result(b)
+    bodies = body_results(p, out, b, tracking=tracking, saturation=saturation)
+    events = sorted(_start_events(p) + list(out.events) + warnings + bodies.events, key=lambda e: e.t)
     simulated = float(t[-1]) if len(t) else 0.0
     wall = out.wall_time_s / size
     ideal = p.plant == PlantKind.IDEAL
@@ -401,13 +435,19 @@ def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int
         wall_time_s=wall, real_time_factor=simulated / wall if wall > 0 and simulated > 0 else None,
         physics_steps=None if ideal else max(out.samples - 1, 0) * s.physics_substeps,
         control_steps=max(out.samples - 1, 0), events=events, control_energy=out.metrics.control_energy(b),
-        network=_network_metrics(p, counts), saturation=saturation,
+        network=_network_metrics(p, counts), saturation=saturation, safety=bodies.safety, formation=bodies.formation,
+        verdict=bodies.verdict,
     )
     arrays = {key: value[:, b] for key, value in out.arrays.items()}
-    return RunResult(t=t, x=arrays["x"], x_ref=x_ref[out.index, b], v=arrays["v"], u=arrays["u"], d=arrays["d"],
+    reference = x_ref[out.index, b]
+    target = None
+    if out.bodies is not None and out.bodies.formation is not None:
+        target = reference[:, None, :] + np.stack([out.bodies.formation.at(float(k) * h)[b] for k in out.index])
+    return RunResult(t=t, x=arrays["x"], x_ref=reference, v=arrays["v"], u=arrays["u"], d=arrays["d"],
                      d_hat=arrays["d_hat"], mode=np.asarray(p.loop.modes)[out.index], status=out.status, metrics=metrics,
                      interrupted_by=out.interrupted_by, heading=arrays.get("heading"), events=events,
-                     limit_hits=limit_hits(out, b, h=h))
+                     limit_hits=limit_hits(out, b, h=h), target=target, u_nominal=arrays.get("u_nominal"),
+                     contact_t=bodies.contact_t, filter_t=bodies.filter_t)
 
 
 def execute(prepared: Prepared, **options) -> RunResult:

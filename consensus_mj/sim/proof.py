@@ -11,24 +11,29 @@ rendered here from the typed facts.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from ..core.enums import Coverage, LawKind, PlantKind, Robot, ScheduleKind
+from ..core.enums import Coverage, Element, LawKind, PlantKind, Robot, ScheduleKind
 from ..core.errors import BadInput
 from ..core.memo import IdentityMemo
-from ..model.certificate import Basis, Certificate, GainBound, ProblemKind
+from ..model.certificate import Basis, Certificate, GainBound, ProblemKind, Uncovered
 from ..model.certify import certify
 from ..model.closedloop import CompiledLoop, PlantModel
+from ..model.formation import closest_places
 from ..model.law import LawSpec
 from ..model.network import Impairments
-from ..spec.schema import Scenario
+from ..model.safety import SafetyDesign, design, exosystem_bound
+from ..spec.checks import footprint
+from ..spec.schema import FORCE_LIMIT_SPEED, Scenario
 from ..spec.setup import Setup
 from .eigenstore import ensure_eigenvalues
 from .userlaw import load_user_law
 
 __all__ = ["LAW_NAMES", "LAW_TITLES", "Unproven", "law_kind", "law_spec", "plant_model", "impairments", "compile_loop",
-           "evaluation_window", "prove", "gate", "verdict_text", "refusal_text", "fmt_bound", "network_text"]
+           "evaluation_window", "prove", "gate", "verdict_text", "uncovered_elements", "safety_design", "wind_bound",
+           "coverage_text", "refusal_text", "fmt_bound", "network_text"]
 
 
 class Unproven(BadInput):
@@ -119,8 +124,89 @@ def prove(setup: Setup, loop: CompiledLoop, *, full: bool = False, network_scan:
     s = setup.scenario
     delta0 = np.asarray(setup.initial_positions) - setup.reference.position(0.0)[None, :]
     v_error = -np.asarray(setup.reference.velocity_at(0.0))  # the robots and the estimates start at rest
-    return certify(loop, name=str(s.name), axes=tuple(s.axes), requested_poles=s.observer.requested_poles(), full=full,
-                   delta0=delta0, v_error=v_error, window=evaluation_window(s), network_scan=network_scan)
+    certificate = certify(loop, name=str(s.name), axes=tuple(s.axes), requested_poles=s.observer.requested_poles(),
+                          full=full, delta0=delta0, v_error=v_error, window=evaluation_window(s), network_scan=network_scan)
+    design = safety_design(setup, loop.plant) if s.safety.enabled else None
+    verdict = replace(certificate.verdict, coverage=loop.plant.coverage,
+                      uncovered=uncovered_elements(s, plant=s.plant.kind, design=design))
+    return replace(certificate, verdict=verdict, safety=design)
+
+
+def wind_bound(setup: Setup) -> float:
+    """A bound on ``|d_i(t)|`` [m/s] of the scenario's wind: the exosystem's modal amplitudes plus each extra wind's peak.
+
+    Turbulence is Gaussian: its bound is ``noise_sigmas`` standard deviations per axis.
+    """
+    s = setup.scenario
+    if s.safety.disturbance_bound is not None:
+        return float(s.safety.disturbance_bound)
+    if not s.disturbance.enabled:
+        return 0.0
+    assert s.disturbance.C is not None and isinstance(s.disturbance.xi0, np.ndarray)  # settled by spec.checks.settle
+    bound = exosystem_bound(s.disturbance.W, s.disturbance.C, s.disturbance.xi0)
+    root = math.sqrt(s.n_axes)
+    for wind in s.disturbance.extra:
+        if wind.kind == "turbulence":
+            bound += s.safety.noise_sigmas * wind.intensity * root
+        elif wind.kind == "gust":
+            times = np.sort(np.asarray(wind.times, dtype=float))
+            overlap = int(np.max(np.searchsorted(times, times + wind.duration) - np.arange(len(times))))
+            bound += abs(wind.amplitude) * overlap
+        else:
+            bound += float(np.sqrt((np.asarray(wind.values) ** 2).sum(axis=1)).max())
+    return bound
+
+
+def safety_design(setup: Setup, model: PlantModel) -> SafetyDesign:
+    """The safety filter's constants for this run (:mod:`consensus_mj.model.safety`)."""
+    s = setup.scenario
+    assert s.safety.radius is not None  # settled by spec.checks
+    servo = s.plant.kind == PlantKind.MUJOCO and s.plant.robot in (Robot.POINT_MASS, Robot.PLANAR)
+    h = float(s.controller.control_period)
+    speed = np.abs(setup.reference.sampled(h, s.n_control_steps() + 2)[1])
+    leader_speed = float(np.sqrt((speed**2).sum(axis=1)).max())
+    return design(radius=float(s.safety.radius), footprint=footprint(s), gain=s.safety.gain, max_speed=s.safety.max_speed,
+                  sensing_radius=s.safety.sensing_radius, delta=wind_bound(setup), noise=s.sensing.position_noise,
+                  noise_sigmas=s.safety.noise_sigmas, axes=s.n_axes, servo_tau=s.plant.mass / s.plant.kv if servo else 0.0,
+                  leader_speed=leader_speed)
+
+
+def uncovered_elements(s: Scenario, *, plant: PlantKind, design: SafetyDesign | None) -> tuple[Uncovered, ...]:
+    """What may act in a run of ``s`` that its certificate does not model (``verdict.uncovered``)."""
+    found: list[Uncovered] = []
+    robot = s.plant.bundled_robot
+    if plant == PlantKind.MUJOCO:
+        if robot == Robot.POINT_MASS:
+            found.append(Uncovered(Element.SERVO_LIMIT, f"the servo's force limit (kv x {FORCE_LIMIT_SPEED:g} m/s)"))
+        else:
+            what = {Robot.PLANAR: "planar robot", Robot.DIFF_DRIVE: "differential-drive robot"}.get(robot, "user MJCF robot")
+            found.append(Uncovered(Element.ROBOT_DYNAMICS, f"{what}: certified as the ideal plant's kinematics"))
+        if robot == Robot.DIFF_DRIVE:
+            found.append(Uncovered(Element.DRIVE_LIMITS, "wheel torque, wheel-speed and yaw-rate limits"))
+        if s.plant.contacts and s.agents > 1:
+            found.append(Uncovered(Element.CONTACT_FORCES, "robot-robot contact forces"))
+    if s.agents > 1 and (plant == PlantKind.IDEAL or not s.plant.contacts):
+        why = "the ideal plant" if plant == PlantKind.IDEAL else "plant.contacts = false"
+        found.append(Uncovered(Element.ABSTRACT_AGENTS, f"the robots pass through each other ({why}): agents may overlap"))
+    if design is not None:
+        found.append(Uncovered(Element.SAFETY_FILTER, _filter_text(s, design)))
+    return tuple(found)
+
+
+def _filter_text(s: Scenario, design: SafetyDesign) -> str:
+    """What the filter guarantees and when it leaves the certified loop alone."""
+    sensing = "" if design.sensing_covers else (
+        f"; NOT guaranteed: safety.sensing_radius {design.sensing_radius:g} m < the {design.active_distance + design.eta:.3g} m "
+        "at which a pair's constraint can bind")
+    text = (f"the safety filter, while it changes a command (it keeps every pair of centres >= {design.radius:.3g} m at every "
+            f"instant for |d| <= {design.delta:.3g} m/s{sensing})")
+    if s.formation.offsets is not None:
+        closest, _, _ = closest_places(s.formation.offsets)
+        inactive = design.inactive_distance(s.safety.max_speed * math.sqrt(s.n_axes))
+        text += (f"; at the formation it is inactive (places >= {closest:.3g} m apart >= {inactive:.3g} m)" if closest >= inactive
+                 else f"; it may act at the formation (places {closest:.3g} m apart < {inactive:.3g} m): asymptotic claims "
+                      "hold only while it does not")
+    return text
 
 
 def gate(certificate: Certificate, scenario: Scenario, *, allow_unproven: bool) -> None:
@@ -195,7 +281,20 @@ def verdict_text(certificate: Certificate) -> str:
             basis += ", although mode " + ", ".join(repr(m.name) for m in alone) + " alone is not Schur stable"
     tail = ", W + K C Hurwitz" if c.observer is not None else ""
     net = network_text(c)
-    return f"proven: {basis} [{_where(c)}]{tail}{'; ' + net if net else ''}; {continuous}"
+    return f"proven: {basis} [{_where(c)}]{tail}{'; ' + net if net else ''}; {continuous}; {coverage_text(c)}"
+
+
+COVERAGE_TEXT = {Coverage.EXACT: "the exact sampled loop (ideal plant)",
+                 Coverage.SERVO: "the sampled loop with MuJoCo's velocity servo at the physics step",
+                 Coverage.NOT_COVERED: "the ideal plant's kinematics only"}
+
+
+def coverage_text(c: Certificate) -> str:
+    """What the verdict covers and what it does not: ``covers ...; not covered: ...``."""
+    parts = f"covers {COVERAGE_TEXT[c.verdict.coverage]}"
+    if c.verdict.uncovered:
+        parts += "; not covered: " + "; ".join(u.text for u in c.verdict.uncovered)
+    return parts
 
 
 def network_text(c: Certificate) -> str:

@@ -23,6 +23,11 @@ __all__ = [
     "LimitSaturation",
     "SaturationMetrics",
     "LimitHits",
+    "ContactRecord",
+    "SafetyMetrics",
+    "FormationMetrics",
+    "Acted",
+    "VerdictMetrics",
     "CompareMetrics",
     "RunResult",
     "ARRAY_KEYS",
@@ -162,6 +167,83 @@ class LimitHits:
 
 
 @dataclass(frozen=True)
+class ContactRecord:
+    """The first robot-robot contact of a run (agents from 1) [s]."""
+
+    t: float
+    agents: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class SafetyMetrics:
+    """``safety`` in ``metrics.json``: clearance, contacts and the safety filter over the whole run [m, s].
+
+    ``min_clearance`` is the smallest centre distance minus twice the
+    footprint radius (negative: the shells overlap), measured where
+    ``measured_at`` says (every physics step on MuJoCo when the robots are
+    bodies or filtered, else every control sample). ``contact_periods``
+    counts the control periods with a robot-robot contact: from MuJoCo's
+    contact list when ``plant.contacts`` is on, else the periods in which two
+    shells overlap (no contact force then: the robots pass through each other).
+    """
+
+    footprint_radius: float
+    min_clearance: float | None
+    min_clearance_t: float | None
+    min_clearance_agents: tuple[int, int] | None
+    measured_at: str
+    contact_source: str
+    contact_periods: int
+    first_contact: ContactRecord | None
+    filter_enabled: bool
+    radius: float | None = None  # the filter's safety distance between centres [m]
+    filter_active_periods: int = 0
+    filter_active_fraction: float | None = None
+    filter_first_t: float | None = None
+    filter_correction_integral: float = 0.0  # integral of sum_i |u_i - u_nom,i| dt [m]
+    infeasible_steps: int = 0
+    max_residual: float = 0.0  # largest constraint violation of a filtered command [m^2/s]
+    deadlocks: int = 0  # robots held by the filter for more than 1 s with a formation error above the settling band
+    first_deadlock_t: float | None = None
+
+
+@dataclass(frozen=True)
+class FormationMetrics:
+    """``formation`` in ``metrics.json``: the formation-frame error ``x_i - delta_i(t) - x0(t)`` (= ``tracking``) [m, s]."""
+
+    rotation_rate: float
+    rms_after_transient: float | None
+    max_abs_after_transient: float | None
+    settling_time: float | None
+    per_agent_rms_after_transient: list[float | None]
+
+
+@dataclass(frozen=True)
+class Acted:
+    """An element outside the certificate that acted in the run: how often and first when (``verdict.acted``)."""
+
+    element: str
+    periods: int
+    first_t: float | None
+
+
+@dataclass(frozen=True)
+class VerdictMetrics:
+    """``verdict`` in ``metrics.json``: the claim, what it covers, and what acted outside it.
+
+    ``claim`` is ``proven`` when the certificate proves the loop and nothing
+    outside it acted, ``proven (covered loop; left by the run)`` when something
+    uncovered acted, ``unproven`` otherwise.
+    """
+
+    proven: bool
+    coverage: str
+    uncovered: list[dict]
+    acted: list[Acted]
+    claim: str
+
+
+@dataclass(frozen=True)
 class RunMetrics:
     """Everything ``metrics.json`` holds for one run, field for field."""
 
@@ -193,6 +275,9 @@ class RunMetrics:
     control_energy: float | None = None
     network: NetworkMetrics | None = None  # runs with network or sensing impairments
     saturation: SaturationMetrics | None = None  # None: the plant has no actuator limits (ideal)
+    safety: SafetyMetrics | None = None
+    formation: FormationMetrics | None = None  # runs with a [formation]
+    verdict: VerdictMetrics | None = None
 
     def to_json(self) -> dict:
         return to_json(self)
@@ -257,6 +342,10 @@ class RunResult:
     heading: np.ndarray | None = None
     events: list[Event] = field(default_factory=list)
     limit_hits: LimitHits | None = None  # None: the plant has no actuator limits
+    target: np.ndarray | None = None  # (T, n, A) each robot's place x0 + delta_i(t) (runs with a [formation])
+    u_nominal: np.ndarray | None = None  # (T, n, A) the commands before the safety filter (runs that filter)
+    contact_t: np.ndarray | None = None  # (K,) start of each control period with a contact [s]
+    filter_t: np.ndarray | None = None  # (K,) start of each control period in which the filter changed a command [s]
 
     @property
     def dobc(self) -> bool:

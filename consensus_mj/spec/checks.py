@@ -65,6 +65,7 @@ def settle(s: "Scenario", default_name: str) -> None:
     _check_extra(s, axes)
     _check_observer(s)
     _check_timing(s, n, len(axes))
+    _check_formation(s, n, axes)
 
 
 def _check_topology(s: "Scenario", n: int) -> None:
@@ -324,3 +325,44 @@ def _check_timing(s: "Scenario", n: int, A: int) -> None:
                              f"beyond what MuJoCo integrates ({MUJOCO_MAX_ACCELERATION:g} m/s^2: it resets the state); "
                              "lower plant.kv or raise plant.mass")
 
+
+
+def footprint(s: "Scenario") -> float:
+    """The robots' footprint radius [m] (``plant.robot``'s shell about its controlled point; the ideal plant's robots too)."""
+    from ..resources import robot_file
+    from .robot import footprint_radius
+
+    wheeled = s.plant.robot == Robot.DIFF_DRIVE
+    return footprint_radius(robot_file(s.plant.robot), wheeled=wheeled, handle_offset=s.plant.handle_offset)
+
+
+def _check_formation(s: "Scenario", n: int, axes: tuple[str, ...]) -> None:
+    """``[formation]`` offsets of shape (agents, axes), a rotation only in the x-y plane; ``[safety]`` settled and checked."""
+    from ..model.formation import closest_places
+
+    f, safety = s.formation, s.safety
+    if f.offsets is not None and f.offsets.shape != (n, len(axes)):
+        fail("formation.offsets", f"expected shape ({n}, {len(axes)}) (agents, axes), got {f.offsets.shape}")
+    if f.rotation_rate and f.offsets is None:
+        fail("formation.rotation_rate", "a rotation needs formation.offsets")
+    if f.rotation_rate and not {"x", "y"} <= set(axes):
+        fail("formation.rotation_rate", f"the shape turns in the x-y plane: needs axes x and y, got {list(axes)}")
+    updates: dict[str, Any] = {}
+    if safety.enabled is None:
+        updates["enabled"] = f.offsets is not None
+    if safety.radius is None:
+        updates["radius"] = 2.0 * footprint(s) + safety.margin
+    if updates:
+        _settle(s, "safety", safety.model_copy(update=updates))
+    radius = s.safety.radius
+    assert radius is not None
+    h = s.controller.control_period
+    if s.safety.enabled and s.safety.gain * h > 1.0 + 1e-12:
+        fail("safety.gain", f"expected gain x control_period <= 1 (the barrier may not shrink by more than itself in "
+                            f"one period), got {fmt(s.safety.gain)} x {fmt(h)} s = {fmt(s.safety.gain * h)}")
+    if f.offsets is not None:
+        distance, i, j = closest_places(f.offsets)
+        if distance < radius:
+            turning = " (the rotation keeps every distance)" if f.rotation_rate else ""
+            fail("formation.offsets", f"agents {i + 1} and {j + 1} have places {distance:.4g} m apart at t = 0 s{turning}, "
+                                      f"closer than the safety distance safety.radius = {radius:.4g} m")

@@ -14,12 +14,14 @@ would run a different loop from the one certified, so each is refused.
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["check_robot", "MAX_NESTING"]
+__all__ = ["check_robot", "footprint_radius", "footprint_of", "MAX_NESTING"]
 
 # Deepest element nesting a robot file may have (the bundled ones use 5); deeper ones are refused, not recursed into.
 MAX_NESTING = 64
@@ -134,3 +136,54 @@ def check_robot(path: Path, *, wheeled: bool = False) -> ET.Element:
     if not wheeled:
         _check_slides(root, name)
     return root
+
+
+def _shell_extent(geom: ET.Element, defaults: ET.Element | None) -> tuple[np.ndarray, float]:
+    """The shell's centre (x, y) in the body frame and the radius of the disc about it that covers it in the floor plane."""
+    kind = geom.get("type") or (defaults.get("type") if defaults is not None else None) or "sphere"
+    size = [float(v) for v in (geom.get("size") or (defaults.get("size") if defaults is not None else None)
+                               or "0.15").split()]
+    pos = [float(v) for v in (geom.get("pos") or "0 0 0").split()]
+    radius = float(np.hypot(size[0], size[1])) if kind == "box" and len(size) > 1 else float(size[0])
+    return np.array(pos[:2]), radius
+
+
+def footprint_radius(path: Path, *, wheeled: bool = False, handle_offset: float = 0.0) -> float:
+    """:func:`footprint_of` memoized by the file's identity (path, size, modification time): sweeps settle it per point."""
+    info = os.stat(path)
+    return _footprint(str(path), info.st_size, info.st_mtime_ns, wheeled, float(handle_offset))
+
+
+@lru_cache(maxsize=64)
+def _footprint(path: str, size: int, mtime: int, wheeled: bool, handle_offset: float) -> float:
+    return footprint_of(Path(path), wheeled=wheeled, handle_offset=handle_offset)
+
+
+def footprint_of(path: Path, *, wheeled: bool = False, handle_offset: float = 0.0) -> float:
+    """Radius [m] of the disc about the robot's controlled point that covers the robot in the floor plane.
+
+    A slide robot's controlled point is its body origin: the disc covers its
+    shell geom (``robot_shell``: a cylinder's or sphere's radius, a box's
+    half diagonal). A wheeled robot is controlled at its handle point,
+    ``handle_offset`` ahead of the axle: the disc covers the shell and the
+    wheels (each wheel body's position plus its tyre's radius and half width)
+    in every heading. Reads a file :func:`check_robot` has accepted.
+    """
+    root = ET.parse(path).getroot()
+    body = root.find("worldbody/body[@name='robot']")
+    assert body is not None  # check_robot found it
+    defaults = root.find("default/default[@class='robot']/geom")
+    shell = body.find("geom[@name='robot_shell']")
+    assert shell is not None
+    centre, radius = _shell_extent(shell, defaults)
+    handle = np.array([handle_offset, 0.0]) if wheeled else np.zeros(2)
+    corners = [np.linalg.norm(centre - handle) + radius]
+    if wheeled:
+        tyre = root.find("default/default[@class='robot']/default[@class='wheel']/geom")
+        rim = root.find("default/default[@class='robot']/default[@class='rim']/geom")
+        r = float((tyre.get("size") if tyre is not None else None or "0.033").split()[0])
+        half_width = float(((rim.get("size") if rim is not None else None) or "0.033 0.009").split()[-1])
+        for wheel in body.findall("body"):
+            xy = np.array([float(v) for v in (wheel.get("pos") or "0 0 0").split()][:2])
+            corners.append(float(np.linalg.norm(xy - handle)) + float(np.hypot(r, half_width)))
+    return float(max(corners))

@@ -690,7 +690,9 @@ class Plant(_Table):
     mass: Gain = Field(default=1.0, description="robot mass [kg] in (0, 1e6]")
     timestep: float = Field(default=0.002, gt=0.0, le=0.1, json_schema_extra={"minimum": 1e-6},
                             description="physics timestep [s] in [1e-6, 0.1]; control_period must be a multiple")
-    contacts: bool = Field(default=False, description="robot-robot contacts")
+    contacts: bool = Field(default=True, description="robot-robot contacts (MuJoCo): on by default, robots are bodies; "
+                                                   "false lets them pass through each other (the paper's abstract "
+                                                   "agents), and every run says so")
     wind: WindTarget = _enum(WindTarget, WindTarget.XFRC, "where the wind force goes: 'xfrc_applied' (a world-frame "
                              "force at each body's centre of mass) or 'qfrc_applied' (the same force on the slide joints)")
     # Differential drive only (robot = "diff_drive"; ignored by the other robots).
@@ -772,6 +774,55 @@ class Sensing(_Table):
                                               "uses and what it broadcasts), seeded")
 
 
+if TYPE_CHECKING:
+    _OFFSETS: TypeAlias = np.ndarray | None
+else:
+    _OFFSETS = NumericArray(2, description="(agents, axes) offsets [m] of each agent's place relative to the leader, "
+                                           "within +-1e6")
+
+
+class Formation(_Table):
+    """``[formation]``: each agent tracks its own place ``x0(t) + delta_i(t)`` (docs/formation.md)."""
+
+    model_config = ConfigDict(title="formation")
+    offsets: _OFFSETS = Field(default=None, description="(agents, axes) offsets delta_i(0) [m] relative to the leader: "
+                              "one row per agent, one column per axis",
+                              json_schema_extra={"expect": "an (agents, axes) array of offsets"})
+    rotation_rate: float = Field(default=0.0, ge=-1e3, le=1e3,
+                                 description="rate [rad/s] in [-1e3, 1e3] at which the whole shape turns about the "
+                                             "leader in the x-y plane (delta_i(t) = R(rotation_rate t) delta_i(0))")
+
+
+class Safety(_Table):
+    """``[safety]``: the control-barrier-function filter between each robot's law and its actuators (docs/safety.md).
+
+    Settled: ``enabled`` (default on for a team with a ``[formation]``) and ``radius``.
+    """
+
+    model_config = ConfigDict(title="safety")
+    enabled: bool | None = Field(default=None, description="filter every command (default: on for a team with a "
+                                 "[formation], off otherwise)")
+    radius: float | None = Field(default=None, gt=0.0, le=1e3,
+                                 description="safety distance [m] in (0, 1e3] between robot centres: no pair closer "
+                                             "(default: twice the robot's footprint radius plus margin)")
+    margin: float = Field(default=0.05, ge=0.0, le=1e3,
+                          description="[m] in [0, 1e3] added to twice the footprint radius for the default radius")
+    gain: float = Field(default=10.0, gt=0.0, le=1e6,
+                        description="class-K gain g [1/s] in (0, 1e6] of the barrier: h_ij may shrink by at most "
+                                    "g h h_ij per control period (g control_period <= 1)")
+    sensing_radius: float = Field(default=3.0, gt=0.0, le=1e6,
+                                  description="[m] in (0, 1e6]: each robot senses the robots within this distance "
+                                              "(a local sensor, independent of the communication graph)")
+    max_speed: float = Field(default=2.0, gt=0.0, le=1e6,
+                             description="velocity limit [m/s] in (0, 1e6] per axis of the filtered command")
+    disturbance_bound: float | None = Field(
+        default=None, ge=0.0, le=1e6, description="bound [m/s] on |d| the filter is robust to (default: from the "
+                                                  "wind model: the exosystem's modal amplitudes plus the extra winds')")
+    noise_sigmas: float = Field(default=4.0, ge=0.0, le=100.0,
+                                description="position noise multiple [-] in [0, 100]: the filter is robust to sensing "
+                                            "errors up to noise_sigmas standard deviations per axis")
+
+
 class Metrics(_Table):
     """``[metrics]``."""
 
@@ -798,6 +849,15 @@ class Regression(_Table):
     min_dobc_improvement: float | None = Field(default=None, gt=0.0, le=1e9, description="ratio, in (0, 1e9]")
     max_p95_rms_after_transient: float | None = Field(
         default=None, gt=0.0, le=1e9, description="[m], in (0, 1e9]: 95th percentile of rms_after_transient over the [sweep] runs")
+    min_clearance: float | None = Field(default=None, ge=-1e3, le=1e3,
+                                        description="[m] in [-1e3, 1e3]: the run's smallest clearance (centre distance "
+                                                    "minus twice the footprint radius) is at least this")
+    max_contact_periods: int | None = Field(default=None, ge=0, le=10_000_000,
+                                            description="control periods with a robot-robot contact, in [0, 1e7]")
+    min_p5_clearance: float | None = Field(default=None, ge=-1e3, le=1e3,
+                                           description="[m]: 5th percentile of min_clearance over the [sweep] runs")
+    max_contact_runs: int | None = Field(default=None, ge=0, le=10_000_000,
+                                         description="runs of the [sweep] with a robot-robot contact, in [0, 1e7]")
     max_failed_runs: int | None = Field(default=None, ge=0, le=10_000_000,
                                         description="runs of the [sweep] whose status is not ok, in [0, 1e7]")
 
@@ -906,6 +966,8 @@ class Scenario(_Table):
     plant: Plant = Field(default_factory=Plant)
     metrics: Metrics = Field(default_factory=Metrics)
     network: Network = Field(default_factory=Network)
+    formation: Formation = Field(default_factory=Formation)
+    safety: Safety = Field(default_factory=Safety)
     sensing: Sensing = Field(default_factory=Sensing)
     recording: Recording = Field(default_factory=Recording)
     regression: Regression = Field(default_factory=Regression)
