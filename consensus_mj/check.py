@@ -62,6 +62,8 @@ class Bound(StrEnum):
     MIN_DOBC_IMPROVEMENT = "min_dobc_improvement"
     MAX_P95_RMS_AFTER_TRANSIENT = "max_p95_rms_after_transient"
     MAX_FAILED_RUNS = "max_failed_runs"
+    MIN_CLEARANCE = "min_clearance"
+    MAX_CONTACT_PERIODS = "max_contact_periods"
 
     @property
     def is_minimum(self) -> bool:
@@ -75,6 +77,8 @@ BOUND_TEXT = {
     Bound.MIN_DOBC_IMPROVEMENT: "rms law (7) / rms DOBC",
     Bound.MAX_P95_RMS_AFTER_TRANSIENT: "p95 of rms |x - x0| over the sweep [m]",
     Bound.MAX_FAILED_RUNS: "sweep runs not ok",
+    Bound.MIN_CLEARANCE: "min clearance (centre distance - 2 footprint radii) [m]",
+    Bound.MAX_CONTACT_PERIODS: "control periods with a robot-robot contact",
 }
 SWEEP_BOUNDS = (Bound.MAX_P95_RMS_AFTER_TRANSIENT, Bound.MAX_FAILED_RUNS)
 
@@ -287,6 +291,10 @@ def _single_value(key: Bound, main: _Run, law7: _Run) -> float | None:
         return m.tracking.settling_time
     if key == Bound.MAX_DISTURBANCE_RMS:
         return m.disturbance.rms_estimation_error_after_transient
+    if key == Bound.MIN_CLEARANCE:
+        return None if m.safety is None else m.safety.min_clearance
+    if key == Bound.MAX_CONTACT_PERIODS:
+        return None if m.safety is None else float(m.safety.contact_periods)
     return None if law7.metrics is None else dobc_improvement(m, law7.metrics)
 
 
