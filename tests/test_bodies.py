@@ -29,7 +29,7 @@ def _paper(**values):
 @pytest.mark.parametrize("rate", [0.0, 0.4])
 def test_the_formation_frame_error_equals_the_error_without_formation_on_the_ideal_plant(law, rate):
     # x_i - delta_i(t) - x0 of a formation run is the tracking error of the same run without formation (to 1e-12):
-    # the law runs on formation-frame positions and the offsets' hold mean is fed forward (docs/formation.md).
+    # the law runs on formation-frame positions and the offsets' hold mean is fed forward (docs/safety.md).
     # The same run in the formation frame: each robot starts at its place, offset from where the plain run's starts.
     plain = simulate(_paper(**{"controller.law": law}), seed=3)
     start = (np.array(START) + np.array(SQUARE)).tolist()

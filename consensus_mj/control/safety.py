@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import daqp
+import daqp  # type: ignore[import-not-found]  # ships no type information
 import numpy as np
 
 from ..model.formation import DENSE_MAX_AGENTS
@@ -59,8 +59,8 @@ def sensed_pairs(positions: np.ndarray, sensing_radius: float) -> tuple[np.ndarr
         diff = positions[:, :, None, :] - positions[:, None, :, :]
         close = np.einsum("bija,bija->bij", diff, diff) <= sensing_radius**2
         close[:, np.arange(n), np.arange(n)] = False
-        b, i, j = np.nonzero(close)
-        return b, i, j
+        nb, ni, nj = np.nonzero(close)
+        return nb.astype(np.int64), ni.astype(np.int64), nj.astype(np.int64)
     from scipy.spatial import cKDTree
 
     found = []

@@ -12,7 +12,7 @@ offset's mean velocity over the hold to the law's command::
 
 On the exact plant ``x' = u + d`` this gives ``z_{k+1} = z_k + h u(law) +
 int d``: the formation-frame loop is exactly the loop without formation, so
-its certificate is the same object (docs/formation.md). Rotation keeps every
+its certificate is the same object (docs/safety.md). Rotation keeps every
 distance between places, so a shape admissible at ``t = 0`` is admissible
 at every time.
 """

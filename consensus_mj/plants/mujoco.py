@@ -181,16 +181,21 @@ def build_team_xml(
     if contacts and team_size is not None:
         _team_collision_bits(_find(arena, "worldbody"), positions.shape[0], team_size)
     worldbody = _find(arena, "worldbody")
+    _add_leader(worldbody, body_template, leader_position)
+    _aim_camera(_find(worldbody, "camera[@name='overview']"),
+                frame if frame is not None else (positions.min(axis=0), positions.max(axis=0)))
+    ET.indent(arena, space="  ")
+    return ET.tostring(arena, encoding="unicode") + "\n"
+
+
+def _add_leader(worldbody: ET.Element, body_template: ET.Element, leader_position: np.ndarray | None) -> None:
+    """The leader marker: a contact-free mocap sphere at x0(0), sized beside the robot's shell."""
     leader = np.zeros(2) if leader_position is None else np.asarray(leader_position, dtype=float)
     leader_body = ET.SubElement(worldbody, "body", name="leader", mocap="true", pos=f"{_num(leader[0])} {_num(leader[1])} 0.25")
     shell = [float(v) for v in (_find(body_template, "geom[@name='robot_shell']").get("size") or "0.15").split()]
     marker = min(0.09, 0.6 * max(shell[:2]))  # m: 0.09 beside the puck (r 0.15 m), smaller beside a smaller robot
     ET.SubElement(leader_body, "geom", name="leader_marker", type="sphere", size=_num(marker), rgba=_rgba(LEADER_COLOR, 0.9),
                   contype="0", conaffinity="0", group="1")
-    _aim_camera(_find(worldbody, "camera[@name='overview']"),
-                frame if frame is not None else (positions.min(axis=0), positions.max(axis=0)))
-    ET.indent(arena, space="  ")
-    return ET.tostring(arena, encoding="unicode") + "\n"
 
 
 def _find(element: ET.Element, query: str) -> ET.Element:

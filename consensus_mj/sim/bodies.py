@@ -88,8 +88,8 @@ class BodyGuard:
         B = len(self.teams)
         self.teams = [TeamBodies() for _ in range(B)]
         self._rng = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,))) for seed in self._seeds]
-        self._held = None  # (B, n) control periods each robot has been held with a large error
-        self._offsets = None
+        self._held: np.ndarray | None = None  # (B, n) control periods each robot has been held with a large error
+        self._offsets: np.ndarray | None = None
         self.contact_steps, self.filter_steps = [], []
 
     @property
@@ -121,10 +121,9 @@ class BodyGuard:
             self.filter_steps.append((k, changed.copy()))
         correction = np.sqrt(((safe - nominal) ** 2).sum(axis=2)).sum(axis=1) * self.h
         error = np.abs(z - self._reference[k][:, None, :]).max(axis=2)  # the law's tracking error (formation frame)
-        if self._held is None:
-            self._held = np.zeros(changed.shape, dtype=np.int64)
+        before = self._held if self._held is not None else np.zeros(changed.shape, dtype=np.int64)
         held = changed & (error >= self.tolerance[:, None])
-        self._held = np.where(held, self._held + 1, 0)
+        self._held = now = np.where(held, before + 1, 0)
         limit = int(round(DEADLOCK_S / self.h))
         for b, team in enumerate(self.teams):
             if changed[b].any():
@@ -135,7 +134,7 @@ class BodyGuard:
                 team.infeasible += 1
                 team.first_infeasible = k if team.first_infeasible < 0 else team.first_infeasible
             team.residual = max(team.residual, step.residual)
-            stuck = int(np.count_nonzero(self._held[b] == limit))
+            stuck = int(np.count_nonzero(now[b] == limit))
             if stuck:
                 team.deadlocked += stuck
                 team.first_deadlock = k if team.first_deadlock < 0 else team.first_deadlock

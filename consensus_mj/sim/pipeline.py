@@ -353,7 +353,7 @@ def body_guard(batch: Sequence[Prepared], x_ref: np.ndarray) -> BodyGuard:
     formation = None
     if s.formation.offsets is not None:
         plane = (s.axes.index("x"), s.axes.index("y")) if {"x", "y"} <= set(s.axes) else None
-        formation = Formation(offsets=np.stack([p.scenario.formation.offsets for p in batch]),
+        formation = Formation(offsets=np.stack([np.asarray(p.scenario.formation.offsets) for p in batch]),
                               rate=np.array([p.scenario.formation.rotation_rate for p in batch]), plane=plane)
     velocity = np.stack([p.setup.reference.sampled(h, n + 2)[1][: n + 1] for p in batch], axis=1)
     return BodyGuard(formation=formation, design=batch[0].certificate.safety, footprint=footprint(s), leader_velocity=velocity,

@@ -179,7 +179,8 @@ def uncovered_elements(s: Scenario, *, plant: PlantKind, design: SafetyDesign | 
         if robot == Robot.POINT_MASS:
             found.append(Uncovered(Element.SERVO_LIMIT, f"the servo's force limit (kv x {FORCE_LIMIT_SPEED:g} m/s)"))
         else:
-            what = {Robot.PLANAR: "planar robot", Robot.DIFF_DRIVE: "differential-drive robot"}.get(robot, "user MJCF robot")
+            names = {Robot.PLANAR: "planar robot", Robot.DIFF_DRIVE: "differential-drive robot"}
+            what = names[robot] if robot in names else "user MJCF robot"
             found.append(Uncovered(Element.ROBOT_DYNAMICS, f"{what}: certified as the ideal plant's kinematics"))
         if robot == Robot.DIFF_DRIVE:
             found.append(Uncovered(Element.DRIVE_LIMITS, "wheel torque, wheel-speed and yaw-rate limits"))

@@ -181,7 +181,7 @@ def footprint_of(path: Path, *, wheeled: bool = False, handle_offset: float = 0.
     if wheeled:
         tyre = root.find("default/default[@class='robot']/default[@class='wheel']/geom")
         rim = root.find("default/default[@class='robot']/default[@class='rim']/geom")
-        r = float((tyre.get("size") if tyre is not None else None or "0.033").split()[0])
+        r = float(((tyre.get("size") if tyre is not None else None) or "0.033").split()[0])
         half_width = float(((rim.get("size") if rim is not None else None) or "0.033 0.009").split()[-1])
         for wheel in body.findall("body"):
             xy = np.array([float(v) for v in (wheel.get("pos") or "0 0 0").split()][:2])

@@ -782,7 +782,7 @@ else:
 
 
 class Formation(_Table):
-    """``[formation]``: each agent tracks its own place ``x0(t) + delta_i(t)`` (docs/formation.md)."""
+    """``[formation]``: each agent tracks its own place ``x0(t) + delta_i(t)`` (docs/safety.md)."""
 
     model_config = ConfigDict(title="formation")
     offsets: _OFFSETS = Field(default=None, description="(agents, axes) offsets delta_i(0) [m] relative to the leader: "
