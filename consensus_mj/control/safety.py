@@ -10,7 +10,9 @@ robot within its sensing radius, within a per-axis velocity box::
 a strictly convex QP of ``A`` variables solved by DAQP (a dual active-set
 solver for small dense QPs: exact at the vertex, no iterations to tune).
 Robots whose nominal command already satisfies every constraint keep it
-untouched and no QP is solved for them (most robots at most samples).
+untouched; where only the velocity box binds the QP's solution is the
+clipped command; a QP is solved only for robots whose clipped command
+violates a pair constraint.
 An infeasible QP makes that robot brake (command 0) and is reported, never
 passed silently.
 """
@@ -97,8 +99,9 @@ def filter_commands(positions: np.ndarray, nominal: np.ndarray, leader_velocity:
     """
     B, n, A = nominal.shape
     vmax = design.max_speed
-    safe = np.array(nominal, dtype=float)
+    safe = np.clip(nominal, -vmax, vmax)  # the QP's solution where no pair constraint binds: the box alone
     changed = np.any(np.abs(nominal) > vmax, axis=2)
+    binding = np.zeros((B, n), dtype=bool)
     b, i, j = sensed_pairs(positions, design.sensing_radius)
     a = np.zeros((0, A))
     limit = np.zeros(0)
@@ -109,12 +112,13 @@ def filter_commands(positions: np.ndarray, nominal: np.ndarray, leader_velocity:
         speed = np.sqrt(np.einsum("ka,ka->k", c, c))
         a = -2.0 * p  # a u_i <= limit
         limit = -design.bound(distance, speed) + np.einsum("ka,ka->k", a, c)
-        violated = np.einsum("ka,ka->k", a, nominal[b, i]) > limit + _TOLERANCE
-        changed[b[violated], i[violated]] = True
+        violated = np.einsum("ka,ka->k", a, safe[b, i]) > limit + _TOLERANCE  # by the box-clipped command
+        binding[b[violated], i[violated]] = True
+        changed |= binding
     infeasible = np.zeros((B, n), dtype=bool)
     rows_of = _rows_by_robot(b, i, n)
     residual = 0.0
-    for team, robot in zip(*np.nonzero(changed)):
+    for team, robot in zip(*np.nonzero(binding)):
         rows = rows_of.get(int(team) * n + int(robot), np.zeros(0, dtype=np.int64))
         u, ok = _solve(nominal[team, robot], a[rows], limit[rows], vmax)
         if not ok:

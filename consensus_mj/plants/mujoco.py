@@ -47,7 +47,7 @@ from ..resources import models_dir
 from ..spec.scenario import ScenarioError
 from ..spec.robot import check_robot
 from ..spec.schema import FORCE_LIMIT_SPEED, MUJOCO_AXES as SLIDE_AXES
-from . import ROBOT_FILE_NAMES
+from . import MAX_CONTACT_TEAMS, ROBOT_FILE_NAMES
 from .base import Teams, extra_wind
 from .drive import WHEEL_SPEED_LIMIT, YAW_RATE_LIMIT, wheel_speed_targets
 
@@ -135,7 +135,7 @@ def build_team_xml(
     team_size : int, optional
         Robots per team when ``positions`` holds several teams side by side
         (a packed batch): with contacts, each team's shells get a collision
-        bit of their own (``contype = conaffinity = 4 << (team % 30)``), so
+        bit of their own (``contype = conaffinity = 4 << (team % 29)``), so
         robots touch their teammates and never another team's copies; at
         most :data:`MAX_CONTACT_TEAMS` teams.
     leader_position : ndarray, shape (2,), optional
@@ -276,9 +276,6 @@ def _add_robots(arena: ET.Element, template: ET.Element, body_template: ET.Eleme
             new.set("name", prefix + (act.get("name") or "")[len("robot") :])
             new.set("joint", prefix + (act.get("joint") or "")[len("robot") :])
             actuators.append(new)
-
-
-MAX_CONTACT_TEAMS = 30  # collision bits 2..31 (bit 1 is the floor's): one per team of a packed batch with contacts
 
 
 def _team_collision_bits(worldbody: ET.Element, robots: int, team_size: int) -> None:

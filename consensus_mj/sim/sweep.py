@@ -17,7 +17,7 @@ Stages, each a plain function of plain data:
 2. :func:`plan_batches` (from a checked plan, read again) or
    :func:`make_batches` (from the list): points of one structure are cut
    into :class:`BatchTask` s of at most :data:`AGENTS_PER_BATCH` agents
-   (teams of up to :data:`PACK_MAX_AGENTS` agents, contacts off, are packed
+   (teams of up to :data:`PACK_MAX_AGENTS` agents are packed (with contacts, at most 29 teams, a collision bit each)
    side by side; others run one at a time), with several workers in rounds
    of equal batches (:func:`batch_sizes`).
 3. :func:`run_batch` (a worker, or this process): makes each point's
@@ -49,6 +49,7 @@ from typing import Any, Protocol
 from ..control.compiled import DENSE_MAX_AGENTS
 from ..core.enums import LawKind, PlantKind, RunStatus
 from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment, WorkerLost
+from ..plants import MAX_CONTACT_TEAMS
 from ..spec.points import SweepPlan, SweepPoint, point_scenario, value_text
 from ..spec.scenario import ScenarioError
 from ..spec.schema import Scenario, one_line
@@ -188,7 +189,8 @@ class ValidatedPoint:
         Digest of the :func:`~consensus_mj.sim.pipeline.batch_key` of its runs: equal digests run in one batch.
     agents : int
     packable : bool
-        Its team may share a simulation with others (at most :data:`PACK_MAX_AGENTS` agents, no contacts on MuJoCo).
+        Its team may share a simulation with others (at most :data:`PACK_MAX_AGENTS` agents; with contacts on MuJoCo
+        at most ``max_teams`` teams to a model).
     """
 
     point: SweepPoint
@@ -196,6 +198,7 @@ class ValidatedPoint:
     structure: bytes
     agents: int
     packable: bool
+    max_teams: int = 0  # teams one packed model may hold (0: any; robots with contacts: one collision bit a team)
 
     @property
     def key(self) -> RowKey:
@@ -242,9 +245,14 @@ def _structure(runs: Sequence[Prepared | None]) -> bytes:
 
 
 def _packable(scenario: Scenario) -> bool:
-    contacts = scenario.plant.kind == PlantKind.MUJOCO and scenario.plant.contacts  # packed copies must not collide
     user = law_kind(scenario) == LawKind.PYTHON  # a user's controller is given one team
-    return scenario.agents <= PACK_MAX_AGENTS and not contacts and not user
+    return scenario.agents <= PACK_MAX_AGENTS and not user
+
+
+def _max_teams(scenario: Scenario) -> int:
+    """Teams one packed model may hold (0: any number): with contacts, each team needs a collision bit of its own."""
+    contacts = scenario.plant.kind == PlantKind.MUJOCO and scenario.plant.contacts and scenario.agents > 1
+    return MAX_CONTACT_TEAMS if contacts else 0
 
 
 def _name_point(error: BadInput, plan: SweepPlan, point: SweepPoint) -> BadInput:
@@ -269,7 +277,7 @@ def _check_point(scenario: Scenario, plan: SweepPlan, point: SweepPoint, *, comp
     task = PointTask(index=point.index, key=(point.texts, point.seed), values=plan.values_of(point),
                      labels=plan.labels_of(point))
     return ValidatedPoint(point=point, task=task, structure=_structure(runs), agents=point_scenario.agents,
-                          packable=_packable(point_scenario))
+                          packable=_packable(point_scenario), max_teams=_max_teams(point_scenario))
 
 
 def _checked(scenario: Scenario, plan: SweepPlan, *, compare: bool, allow_unproven: bool,
@@ -326,6 +334,7 @@ class Structure:
     digest: bytes
     agents: int
     packable: bool
+    max_teams: int = 0
 
 
 @dataclass(frozen=True)
@@ -365,11 +374,11 @@ def check_plan(scenario: Scenario, plan: SweepPlan, *, compare: bool = False, al
     BadInput, Interrupted
         As :func:`validate_points`.
     """
-    structures: dict[tuple[bytes, int, bool], int] = {}
+    structures: dict[tuple[bytes, int, bool, int], int] = {}
     ids = array("I")
     planned = len(plan)
     for p in _checked(scenario, plan, compare=compare, allow_unproven=allow_unproven, should_stop=should_stop):
-        ids.append(structures.setdefault((p.structure, p.agents, p.packable), len(structures)))
+        ids.append(structures.setdefault((p.structure, p.agents, p.packable, p.max_teams), len(structures)))
         if on_check is not None and (len(ids) % CHECK_REPORT_EVERY == 0 or len(ids) == planned):
             on_check(len(ids), planned)
     return CheckedPlan(plan=plan, structures=tuple(Structure(*key) for key in structures), ids=ids)
@@ -441,13 +450,14 @@ class _Batcher:
     ``counts`` holds the number of points of each packable structure (cut by :func:`batch_sizes`).
     """
 
-    def __init__(self, scenario: Scenario, *, counts: dict[Any, tuple[int, int]], workers: int, compare: bool,
+    def __init__(self, scenario: Scenario, *, counts: dict[Any, tuple[int, int, int]], workers: int, compare: bool,
                  allow_unproven: bool, agents_per_batch: int | None) -> None:
         self.scenario, self.compare, self.allow_unproven = scenario, compare, allow_unproven
         limit = AGENTS_PER_BATCH if agents_per_batch is None else int(agents_per_batch)
         # Per structure: the sizes of its batches still to fill (reversed: the next one last).
-        self.sizes = {key: batch_sizes(count, agents=agents, workers=workers, agents_per_batch=limit)[::-1]
-                      for key, (count, agents) in counts.items()}
+        self.sizes = {key: batch_sizes(count, agents=agents, workers=workers,
+                                       agents_per_batch=min(limit, teams * agents) if teams else limit)[::-1]
+                      for key, (count, agents, teams) in counts.items()}
         self.pending: dict[Any, list[PointTask]] = {}
 
     def _task(self, tasks: Sequence[PointTask], packed: bool) -> BatchTask:
@@ -495,10 +505,10 @@ def make_batches(scenario: Scenario, points: Sequence[ValidatedPoint], *, worker
     list of BatchTask
         Points in plan order within a batch.
     """
-    counts: dict[Any, tuple[int, int]] = {}
+    counts: dict[Any, tuple[int, int, int]] = {}
     for p in points:
         if p.packable:
-            counts[p.structure] = (counts.get(p.structure, (0, 0))[0] + 1, p.agents)
+            counts[p.structure] = (counts.get(p.structure, (0, 0, 0))[0] + 1, p.agents, p.max_teams)
     batcher = _Batcher(scenario, counts=counts, workers=workers, compare=compare, allow_unproven=allow_unproven,
                        agents_per_batch=agents_per_batch)
     batches = [b for p in points if (b := batcher.add(p.structure, p.task, packable=p.packable)) is not None]
@@ -521,8 +531,8 @@ def plan_batches(scenario: Scenario, checked: CheckedPlan, *, workers: int, todo
     for index, sid in enumerate(checked.ids):
         if todo is None or todo(index):
             per_structure[sid] += 1
-    counts = {sid: (count, checked.structures[sid].agents) for sid, count in enumerate(per_structure)
-              if checked.structures[sid].packable}
+    counts = {sid: (count, checked.structures[sid].agents, checked.structures[sid].max_teams)
+              for sid, count in enumerate(per_structure) if checked.structures[sid].packable}
     batcher = _Batcher(scenario, counts=counts, workers=workers, compare=compare, allow_unproven=allow_unproven,
                        agents_per_batch=agents_per_batch)
     for point in plan.iter_points():
