@@ -66,6 +66,7 @@ from ..colors import (BAND_COLOR, FLOOR_COLOR, LEADER_COLOR, LIMIT_COLOR, PERCEN
 from ..core.enums import EventKind, LawKind, PlantKind, Robot
 from ..core.errors import BadInput, WriteFault
 from ..model.certificate import Certificate
+from ..model.formation import nearest_pairs
 from ..plants.drive import WHEEL_SPEED_LIMIT, wheel_speed_targets
 from ..sim.pipeline import Prepared
 from ..sim.results import RunResult, rms_ratio
@@ -623,6 +624,85 @@ def _arrows(scene: _Scene, name: str, vectors: np.ndarray, *, color: Rgba, radiu
         items=2 * n)
 
 
+BODY_RATE_HZ = 10.0  # clearance samples per second in the bodies plot (a large team's nearest pairs are not free)
+TOUCHING_M = 0.005  # a clearance below this is drawn as a contact
+
+
+def _discs(points: np.ndarray, radius: float, segments: int = 24) -> np.ndarray:
+    """(..., segments + 1, 3) circles of ``radius`` about ``points (..., 3)`` in their horizontal plane."""
+    angle = np.linspace(0.0, 2 * np.pi, segments + 1)
+    ring = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=-1) * radius
+    return points[..., None, :] + ring
+
+
+def _bodies_world(scene: _Scene, result: RunResult, s: Any) -> None:
+    """Each robot's formation place (a ghost), its safety disc (radius / 2: two discs touch at the safety distance),
+    the filter's correction u - u_nom as an arrow (the motion of one second), and contacts as red points."""
+    shape, n, log, axes = scene.shape, scene.n, scene.log, s.axes
+    if result.target is not None:
+        places = _xyz(result.target, axes, shape.z)
+        log.static("world/places", rr.Cylinders3D.from_fields(lengths=np.full(n, 2 * shape.half_height),
+                                                              radii=np.full(n, shape.radius), fill_mode="majorwireframe",
+                                                              colors=[_rgba(c, 0.45) for c in scene.colors]))
+        log.per_frame("world/places", scene.frames, lambda rows: rr.Cylinders3D.columns(
+            centers=places[rows].reshape(-1, 3)).partition(lengths=[n] * len(rows)), items=n)
+    if s.safety.enabled and s.safety.radius is not None:
+        floor = _xyz(result.x, axes, 0.004)
+        log.static("world/safety_discs", rr.LineStrips3D.from_fields(colors=[_rgba(c, 0.6) for c in scene.colors],
+                                                                     radii=np.full(n, 0.02 * shape.radius)))
+        log.per_frame("world/safety_discs", scene.frames, lambda rows: rr.LineStrips3D.columns(
+            strips=_discs(floor[rows], s.safety.radius / 2).reshape(len(rows) * n, -1, 3)).partition(
+            lengths=[n] * len(rows)), items=25 * n)
+    if result.u_nominal is not None:
+        _arrows(scene, "world/filter_correction", _xyz(result.u - result.u_nominal, axes, 0.0),
+                color=_rgba(LIMIT_COLOR), radius=0.1 * shape.radius)
+    if result.contact_t is not None and len(result.contact_t) and n > 1:
+        touching = _touching_points(result, shape, axes)
+        if touching is not None:
+            times, points = touching
+            log.rec.send_columns(log.path("world/contacts"), indexes=[rr.TimeColumn("sim_time", duration=times)],
+                                 columns=rr.Points3D.columns(positions=points, colors=[[230, 40, 40, 255]] * len(points),
+                                                             radii=[0.4 * shape.radius] * len(points)))
+
+
+def _touching_points(result: RunResult, shape: RobotShape, axes: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The midpoints of the closest pair at each stored sample whose clearance is below TOUCHING_M (None: none)."""
+    footprint = result.metrics.safety.footprint_radius if result.metrics.safety is not None else shape.radius
+    rows = np.searchsorted(result.t, np.asarray(result.contact_t)).clip(0, len(result.t) - 1)
+    rows = np.unique(rows)
+    distance, i, j = nearest_pairs(result.x[rows])
+    near = distance - 2 * footprint < TOUCHING_M
+    if not near.any():
+        return None
+    xyz = _xyz(result.x[rows], axes, shape.z + shape.half_height)
+    mid = 0.5 * (xyz[np.arange(len(rows)), i] + xyz[np.arange(len(rows)), j])
+    return result.t[rows][near], mid[near]
+
+
+def _bodies_plots(log: _Logger, result: RunResult) -> None:
+    """The team's smallest clearance over time (at BODY_RATE_HZ), and when the filter acted and robots touched."""
+    safety = result.metrics.safety
+    if safety is None or result.metrics.agents < 2:
+        return
+    frames = _frames(result.t, BODY_RATE_HZ)
+    distance, _, _ = nearest_pairs(result.x[frames])
+    clearance = np.full(len(result.t), np.nan)
+    clearance[frames] = distance - 2 * safety.footprint_radius
+    floor = 0.0 if safety.radius is None else safety.radius - 2 * safety.footprint_radius
+    values = np.column_stack([clearance, np.zeros(len(result.t)), np.full(len(result.t), floor)])
+    log.series("plots/bodies/clearance", values, colors=[_rgba(PERCENTILE_COLORS[0]), _rgba(LIMIT_COLOR), _rgba(BAND_COLOR)],
+               labels=["min clearance", "touching (0)", "filter's safety distance"], widths=[1.6, 1.0, 1.0])
+    marks = []
+    for times in (result.filter_t, result.contact_t):
+        mark = np.zeros(len(result.t))
+        if times is not None and len(times):
+            mark[np.unique(np.searchsorted(result.t, np.asarray(times)).clip(0, len(result.t) - 1))] = 1.0
+        marks.append(mark)
+    log.series("plots/bodies/activity", np.column_stack([marks[0], 1.1 * marks[1]]),
+               colors=[_rgba(LIMIT_COLOR), [230, 40, 40, 255]], labels=["safety filter acted", "robot-robot contact"],
+               widths=[1.2, 1.2])
+
+
 def _cameras(scene: _Scene, result: RunResult, axes: Sequence[str]) -> None:
     """Pinhole cameras ``eye_wide`` and ``eye_narrow`` following the team and the leader, one per pane aspect."""
     shape, frames = scene.shape, scene.frames
@@ -658,6 +738,7 @@ def _world(log: _Logger, setup: Setup, result: RunResult, shape: RobotShape, sca
     scene = _Scene(log=log, shape=shape, frames=_frames(result.t, WORLD_RATE_HZ), points=_xyz(result.x, s.axes, shape.z),
                    colors=agent_colors(s.agents))
     _agents(scene, result)
+    _bodies_world(scene, result, s)
     _leader(scene, result, s.axes)
     _ground(scene, setup)
     _cameras(scene, result, s.axes)
@@ -1000,6 +1081,7 @@ def log_run(rec: rr.RecordingStream, setup: Setup, run: RecordedRun, *, title: s
             _axis_plots(log, setup, result, a, axis)
         _team_plots(log, setup, result)
         _effort_plots(log, setup, result, shape)
+        _bodies_plots(log, result)
         if has_impairments(setup):
             _network_plots(log, setup, result)
     if video is not None:
@@ -1043,6 +1125,7 @@ class _Layout:
     wheeled: bool
     duration: float | None
     network: bool = False  # the run has network or sensing impairments: its message and measurement views are drawn
+    bodies: bool = False  # the team has more than one robot: its clearance, filter and contact views are drawn
 
 
 def _plot_tabs(root: str, prefix: str, layout: _Layout) -> list[Any]:
@@ -1078,6 +1161,12 @@ def _plot_tabs(root: str, prefix: str, layout: _Layout) -> list[Any]:
         tabs.append(rrb.Vertical(
             _plot(f"{p}error_norms", f"{prefix}|x_i - x0| over all {layout.n_agents} agents: p50, p95, max [m]", 3),
             _plot(f"{p}error_norms_log10", f"{prefix}log10 |x_i - x0| over all agents", 4), name=f"{prefix}whole team"))
+    if layout.bodies:
+        tabs.append(rrb.Vertical(
+            _plot(f"{p}bodies/clearance", f"{prefix}smallest clearance (centre distance - 2 footprint radii) [m], the "
+                  "filter's safety distance", 3),
+            _plot(f"{p}bodies/activity", f"{prefix}safety filter acted / robots touched", 2), row_shares=[2, 1],
+            name=f"{prefix}bodies"))
     if layout.network:
         tabs.append(rrb.Vertical(
             _plot(f"{p}network/lost", f"{prefix}messages lost per link (cumulative)", PLOTTED_LINKS + 1),
@@ -1141,6 +1230,7 @@ def build_blueprint(
     title: str | None = None,
     duration: float | None = None,
     network: bool = False,
+    bodies: bool = False,
 ) -> rrb.Blueprint:
     """Layout: 3D view (beside the MuJoCo video), summary / graph / events below; plots in tabs on the right.
 
@@ -1164,11 +1254,13 @@ def build_blueprint(
         The runs' length [s]: every plot shows all of it.
     network : bool
         The runs have network or sensing impairments: the network tabs are added.
+    bodies : bool
+        The team has more than one robot: the bodies tab (clearance, filter, contacts) is added.
     """
     observed = {root for root, _ in runs if root != "open/"} if observed is None else set(observed)
 
     def layout(root: str) -> _Layout:
-        return _Layout(tuple(axes), n_agents, root in observed, wheeled, duration, network)
+        return _Layout(tuple(axes), n_agents, root in observed, wheeled, duration, network, bodies)
 
     if len(runs) == 1:
         root, _ = runs[0]
@@ -1224,7 +1316,7 @@ def _blueprint_of(prepared: Prepared, recorded: Sequence[RecordedRun], videos: s
                            observed={run.root for run in recorded if run.result.metrics.dobc},
                            wheeled=s.plant.robot == Robot.DIFF_DRIVE, title=title,
                            duration=max(float(run.result.t[-1]) if len(run.result.t) else 0.0 for run in recorded) or None,
-                           network=has_impairments(prepared.setup))
+                           network=has_impairments(prepared.setup), bodies=s.agents > 1)
 
 
 def write_recording(
