@@ -14,7 +14,9 @@ and optional ``set``, as ``consensus-mj sweep --seeds ... --set ...``):
 
 * ``max_p95_rms_after_transient`` [m]: 95th percentile of
   ``rms_after_transient`` over the runs that ended ``ok``;
-* ``max_failed_runs``: runs that did not end ``ok``.
+* ``max_failed_runs``: runs that did not end ``ok``;
+* ``min_clearance`` [m], ``max_contact_periods``: ``safety`` of the run;
+* ``min_p5_clearance`` [m], ``max_contact_runs``: over the ``[sweep]`` runs.
 
 Every run is gated on its own law's certificate: a law the gate refuses is
 not run, and the bounds that need it fail with the outcome ``refused``. A run
@@ -64,6 +66,8 @@ class Bound(StrEnum):
     MAX_FAILED_RUNS = "max_failed_runs"
     MIN_CLEARANCE = "min_clearance"
     MAX_CONTACT_PERIODS = "max_contact_periods"
+    MIN_P5_CLEARANCE = "min_p5_clearance"
+    MAX_CONTACT_RUNS = "max_contact_runs"
 
     @property
     def is_minimum(self) -> bool:
@@ -79,8 +83,10 @@ BOUND_TEXT = {
     Bound.MAX_FAILED_RUNS: "sweep runs not ok",
     Bound.MIN_CLEARANCE: "min clearance (centre distance - 2 footprint radii) [m]",
     Bound.MAX_CONTACT_PERIODS: "control periods with a robot-robot contact",
+    Bound.MIN_P5_CLEARANCE: "p5 of the runs' min clearance over the sweep [m]",
+    Bound.MAX_CONTACT_RUNS: "sweep runs with a robot-robot contact",
 }
-SWEEP_BOUNDS = (Bound.MAX_P95_RMS_AFTER_TRANSIENT, Bound.MAX_FAILED_RUNS)
+SWEEP_BOUNDS = (Bound.MAX_P95_RMS_AFTER_TRANSIENT, Bound.MAX_FAILED_RUNS, Bound.MIN_P5_CLEARANCE, Bound.MAX_CONTACT_RUNS)
 
 
 class Verdict(StrEnum):
@@ -242,6 +248,8 @@ class _SweepValues:
     evidence: Evidence
     p95: float | None
     failed: float | None
+    clearance_p5: float | None = None  # 5th percentile of the runs' smallest clearance [m]
+    contact_runs: float | None = None  # runs with a robot-robot contact
 
 
 def _gate_sweep(scenario: Scenario) -> list[ValidatedPoint] | _SweepValues:
@@ -273,8 +281,12 @@ def _run_sweep(scenario: Scenario, points: list[ValidatedPoint] | _SweepValues, 
     seconds = time.perf_counter() - started
     ok = [r.rms_after_transient for r in rows if r.status == RunStatus.OK and r.rms_after_transient is not None]
     failed = sum(r.status != RunStatus.OK for r in rows)
+    clearance = [r.min_clearance for r in rows if r.min_clearance is not None]
+    contacts = [r.contact_periods for r in rows if r.contact_periods is not None]
     return _SweepValues(Evidence("sweep", Outcome.OK, seconds, f"{len(rows)} runs"),
-                        float(np.percentile(ok, 95)) if ok else None, float(failed))
+                        float(np.percentile(ok, 95)) if ok else None, float(failed),
+                        float(np.percentile(clearance, 5)) if clearance else None,
+                        float(sum(c > 0 for c in contacts)) if contacts else None)
 
 
 # ---------------------------------------------------------------- verdicts ---
@@ -355,7 +367,8 @@ def check_scenario(scenario: Scenario | Prepared, *, workers: int | None = None,
             evidence[key] = [main.evidence] + ([law7.evidence] if twin and law7 is not None else [])
     if sweep_job is not None:
         sweep = _run_sweep(s, sweep_job, workers=workers, scheduler=scheduler, should_stop=should_stop)
-        values.update({Bound.MAX_P95_RMS_AFTER_TRANSIENT: sweep.p95, Bound.MAX_FAILED_RUNS: sweep.failed})
+        values.update({Bound.MAX_P95_RMS_AFTER_TRANSIENT: sweep.p95, Bound.MAX_FAILED_RUNS: sweep.failed,
+                       Bound.MIN_P5_CLEARANCE: sweep.clearance_p5, Bound.MAX_CONTACT_RUNS: sweep.contact_runs})
         evidence.update({key: [sweep.evidence] for key in SWEEP_BOUNDS})
     return [_row(str(s.name), key, bound, values[key], evidence[key]) for key, bound in bounds.items()]
 

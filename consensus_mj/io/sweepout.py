@@ -23,7 +23,7 @@ import numpy as np
 
 from ..core.enums import RunStatus
 from ..core.errors import BadInput
-from ..sim.sweep import METRICS, SweepRow
+from ..sim.sweep import BODY_METRICS, METRICS, SweepRow
 from .outputs import write_text
 
 __all__ = ["STATS", "METRIC_DIGITS", "WALL_DIGITS", "RESULT_STATUSES", "columns", "metric_columns", "as_written",
@@ -58,10 +58,8 @@ def as_written(row: SweepRow) -> SweepRow:
         return _rounded(row.metric(name), METRIC_DIGITS)
 
     wall = _rounded(row.wall_time_share_s, WALL_DIGITS)
-    return replace(row, rms_after_transient=metric("rms_after_transient"),
-                   max_abs_after_transient=metric("max_abs_after_transient"), settling_time=metric("settling_time"),
-                   rms_estimation_error=metric("rms_estimation_error"), dobc_improvement=metric("dobc_improvement"),
-                   control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
+    numbers: dict[str, Any] = {name: metric(name) for name in (*METRICS, "dobc_improvement")}
+    return replace(row, **numbers, wall_time_share_s=0.0 if wall is None else wall)
 
 
 def _cell(value: float | None, digits: int) -> str:
@@ -130,14 +128,14 @@ def _number(text: str, *, where: str) -> float | None:
         raise BadInput(f"{where}: expected a number or nothing, got {text!r}") from None
     if not math.isfinite(value):
         raise BadInput(f"{where}: expected a finite number, got {text!r}")
-    if value < 0:  # every column is an rms, a peak, a time, a ratio or an energy
+    if value < 0 and not where.endswith(": min_clearance"):  # the others are rms, peaks, times, ratios, energies, counts
         raise BadInput(f"{where}: expected a number >= 0, got {text!r}")
     return value
 
 
-def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str) -> SweepRow:
+def _parse_row(cells: list[str], header: Sequence[str], keys: Sequence[str], where: str) -> SweepRow:
     """One line of ``runs.csv`` (already checked to have the header's length) as a row."""
-    by = dict(zip(columns(keys, compare), cells))
+    by = dict(zip(header, cells))
     seed = by["seed"]
     if not seed.isdigit() or int(seed) >= 2**63:
         raise BadInput(f"{where}: seed: expected an integer in [0, 2^63), got {seed!r}")
@@ -155,15 +153,18 @@ def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str)
     if status is RunStatus.OK and metric("rms_after_transient") is None:
         raise BadInput(f"{where}: rms_after_transient: expected a number for a run that ended ok, got nothing")
     return SweepRow(values=tuple(by[k] for k in keys), seed=int(seed), status=status,
-                    rms_after_transient=metric("rms_after_transient"),
-                    max_abs_after_transient=metric("max_abs_after_transient"), settling_time=metric("settling_time"),
-                    rms_estimation_error=metric("rms_estimation_error"), dobc_improvement=metric("dobc_improvement"),
-                    control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
+                    **{name: metric(name) for name in (*METRICS, "dobc_improvement")},
+                    wall_time_share_s=0.0 if wall is None else wall)
 
 
 def _before_0_3(columns_now: Sequence[str]) -> list[str]:
     """The same columns as consensus_mj 0.2 wrote them (``wall_time_s``, renamed ``wall_time_share_s`` in 0.3)."""
-    return ["wall_time_s" if c == "wall_time_share_s" else c for c in columns_now]
+    return ["wall_time_s" if c == "wall_time_share_s" else c for c in _before_0_4(columns_now)]
+
+
+def _before_0_4(columns_now: Sequence[str]) -> list[str]:
+    """The same columns without the body metrics (``min_clearance``, ...: new in 0.4)."""
+    return [c for c in columns_now if c not in BODY_METRICS]
 
 
 def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[SweepRow]:
@@ -183,14 +184,14 @@ def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[S
             for number, cells in enumerate(csv.reader(handle), start=1):
                 if header is None:
                     header = cells
-                    if header != expected and header != _before_0_3(expected):
+                    if header not in (expected, _before_0_4(expected), _before_0_3(expected)):
                         raise BadInput(f"{path}: its columns {header} are not this sweep's {expected} "
                                        "(same --set keys and --compare?)")
                     continue
                 where = f"{path}:{number}"
-                if len(cells) != len(expected):
-                    raise BadInput(f"{where}: expected {len(expected)} cells, got {len(cells)}")
-                row = _parse_row(cells, keys, compare, where)
+                if len(cells) != len(header):
+                    raise BadInput(f"{where}: expected {len(header)} cells, got {len(cells)}")
+                row = _parse_row(cells, ["wall_time_share_s" if c == "wall_time_s" else c for c in header], keys, where)
                 if row.key in seen:
                     raise BadInput(f"{where}: the point {', '.join(row.values + (f'seed {row.seed}',))} is there twice")
                 seen.add(row.key)

@@ -62,13 +62,16 @@ from .workers import PRELOAD, check_package, exit_with, package_file, start_work
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "METRICS", "AGENTS_PER_BATCH", "MIN_AGENTS_PER_BATCH", "MIN_ROUNDS", "PACK_MAX_AGENTS", "RowKey", "SweepRow",
+    "METRICS", "BODY_METRICS", "AGENTS_PER_BATCH", "MIN_AGENTS_PER_BATCH", "MIN_ROUNDS", "PACK_MAX_AGENTS", "RowKey", "SweepRow",
     "ValidatedPoint", "PointTask", "Structure", "CheckedPlan", "BatchTask", "BatchRows", "prepare_runs",
     "validate_points", "check_plan", "batch_sizes", "make_batches", "plan_batches", "run_batch", "Executor",
     "InlineExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "run_batches", "PRELOAD",
 ]
 
-METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error", "control_energy")
+METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error", "control_energy",
+           "min_clearance", "contact_periods", "filter_active_fraction", "deadlocks")
+# The body columns (consensus_mj 0.4): sweep directories written before them have the other columns only.
+BODY_METRICS = ("min_clearance", "contact_periods", "filter_active_fraction", "deadlocks")
 AGENTS_PER_BATCH = 512  # a packed run costs least per agent-step around 128-256 teams of 4 (benchmarks/README.md)
 MIN_AGENTS_PER_BATCH = 128  # smaller packed models cost more per run (per-step Python; 64 agents: +40 %)
 MIN_ROUNDS = 2  # with several workers, batches of at least two rounds: a worker that falls behind takes fewer
@@ -104,6 +107,10 @@ class SweepRow:
         model are stepped together, so no run has a wall time of its own.
     control_energy : float or None
         ``control_energy`` of ``metrics.json``: the mean over the evaluation window and the agents of ``|u_i|^2`` [m^2/s^2].
+    min_clearance, contact_periods, filter_active_fraction, deadlocks : float or None
+        ``safety`` of ``metrics.json``: the smallest clearance [m] (negative: shells overlapped), the control
+        periods with a robot-robot contact, the safety filter's active fraction (None without a filter) and the
+        robots it held in deadlock.
     """
 
     values: tuple[str, ...]
@@ -116,6 +123,10 @@ class SweepRow:
     dobc_improvement: float | None = None
     wall_time_share_s: float = 0.0
     control_energy: float | None = None
+    min_clearance: float | None = None
+    contact_periods: float | None = None
+    filter_active_fraction: float | None = None
+    deadlocks: float | None = None
 
     @property
     def key(self) -> RowKey:
@@ -141,7 +152,17 @@ def _row(key: RowKey, main: RunMetrics, open_loop: RunMetrics | None) -> SweepRo
                     max_abs_after_transient=main.tracking.max_abs_after_transient,
                     settling_time=main.tracking.settling_time,
                     rms_estimation_error=main.disturbance.rms_estimation_error_after_transient,
-                    dobc_improvement=improvement, wall_time_share_s=wall, control_energy=main.control_energy)
+                    dobc_improvement=improvement, wall_time_share_s=wall, control_energy=main.control_energy,
+                    **_body_columns(main))
+
+
+def _body_columns(m: RunMetrics) -> dict[str, float | None]:
+    """The row's body columns from ``safety`` of the run's metrics."""
+    sf = m.safety
+    if sf is None:
+        return {}
+    return {"min_clearance": sf.min_clearance, "contact_periods": float(sf.contact_periods),
+            "filter_active_fraction": sf.filter_active_fraction, "deadlocks": float(sf.deadlocks)}
 
 
 # ---------------------------------------------------------------- points ---

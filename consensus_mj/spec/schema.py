@@ -854,6 +854,11 @@ class Regression(_Table):
                                                     "minus twice the footprint radius) is at least this")
     max_contact_periods: int | None = Field(default=None, ge=0, le=10_000_000,
                                             description="control periods with a robot-robot contact, in [0, 1e7]")
+    min_p5_clearance: float | None = Field(default=None, ge=-1e3, le=1e3,
+                                           description="[m] in [-1e3, 1e3]: 5th percentile of the [sweep] runs' "
+                                                       "min_clearance is at least this")
+    max_contact_runs: int | None = Field(default=None, ge=0, le=10_000_000,
+                                         description="runs of the [sweep] with a robot-robot contact, in [0, 1e7]")
     max_failed_runs: int | None = Field(default=None, ge=0, le=10_000_000,
                                         description="runs of the [sweep] whose status is not ok, in [0, 1e7]")
 
