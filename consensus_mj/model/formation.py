@@ -20,6 +20,7 @@ at every time.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -66,6 +67,15 @@ class Formation:
         return (self.at(t + h) - (self.at(t) if now is None else now)) / h
 
 
+@lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair ``i < j`` of ``n`` robots, in one fixed order (read-only)."""
+    i, j = np.triu_indices(n, 1)
+    for array in (i, j):
+        array.setflags(write=False)
+    return i, j
+
+
 def nearest_pairs(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each team's smallest centre distance and its pair: ``positions (B, n, A)`` -> ``distance (B,), i (B,), j (B,)``.
 
@@ -77,21 +87,18 @@ def nearest_pairs(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     if n < 2:
         return distance, first, second
     if n <= DENSE_MAX_AGENTS:
-        diff = positions[:, :, None, :] - positions[:, None, :, :]
-        squared = np.einsum("bija,bija->bij", diff, diff)
-        squared[:, np.arange(n), np.arange(n)] = np.inf
-        flat = squared.reshape(B, -1)
-        k = np.argmin(flat, axis=1)
-        distance = np.sqrt(flat[np.arange(B), k])
-        i, j = np.divmod(k, n)
-        return distance, np.minimum(i, j), np.maximum(i, j)
+        i, j = _pairs(n)
+        diff = positions[:, i] - positions[:, j]  # (B, n (n - 1) / 2, A)
+        squared = np.einsum("bpa,bpa->bp", diff, diff)
+        k = np.argmin(squared, axis=1)
+        return np.sqrt(squared[np.arange(B), k]), i[k], j[k]
     from scipy.spatial import cKDTree
 
     for b in range(B):
         d, index = cKDTree(positions[b]).query(positions[b], k=2)
-        i = int(np.argmin(d[:, 1]))
-        j = int(index[i, 1])
-        distance[b], first[b], second[b] = d[i, 1], min(i, j), max(i, j)
+        near = int(np.argmin(d[:, 1]))
+        other = int(index[near, 1])
+        distance[b], first[b], second[b] = d[near, 1], min(near, other), max(near, other)
     return distance, first, second
 
 

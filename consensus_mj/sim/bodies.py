@@ -48,6 +48,36 @@ class TeamBodies:
     first_deadlock: int = -1
 
 
+_COUNTS = ("min_step", "contact_periods", "first_contact", "filter_periods", "first_filter", "infeasible",
+           "first_infeasible", "deadlocked", "first_deadlock")
+
+
+class _Record:
+    """The teams' records as arrays (B,): updated in one vectorized step a sample, read out per team at the end."""
+
+    def __init__(self, teams: int) -> None:
+        self.min_distance = np.full(teams, np.inf)
+        self.correction = np.zeros(teams)
+        self.residual = np.zeros(teams)
+        never, zero = (lambda: np.full(teams, -1, dtype=np.int64)), (lambda: np.zeros(teams, dtype=np.int64))
+        self.min_step, self.first_contact, self.first_filter = never(), never(), never()
+        self.first_infeasible, self.first_deadlock = never(), never()
+        self.contact_periods, self.filter_periods, self.infeasible, self.deadlocked = zero(), zero(), zero(), zero()
+        self.min_pair = np.full((teams, 2), -1, dtype=np.int64)
+        self.contact_pair = np.full((teams, 2), -1, dtype=np.int64)
+
+    def first(self, name: str, mask: np.ndarray, k: int) -> None:
+        """Set ``name`` (a first-time field) to ``k`` where ``mask`` and not yet set."""
+        field = getattr(self, name)
+        field[mask & (field < 0)] = k
+
+    def team(self, b: int) -> TeamBodies:
+        counts = {name: int(getattr(self, name)[b]) for name in _COUNTS}
+        return TeamBodies(min_distance=float(self.min_distance[b]), min_pair=(int(self.min_pair[b, 0]), int(self.min_pair[b, 1])),
+                          contact_pair=(int(self.contact_pair[b, 0]), int(self.contact_pair[b, 1])),
+                          correction=float(self.correction[b]), residual=float(self.residual[b]), **counts)
+
+
 class BodyGuard:
     """The formation frame, the filter and the body record of a batch (module docstring).
 
@@ -77,17 +107,16 @@ class BodyGuard:
         self.leader_velocity, self.h, self.noise = leader_velocity, float(h), float(noise)
         self.tolerance = np.asarray(tolerance, dtype=float)
         self._reference = x_ref
+        self._teams = x_ref.shape[1]
         self.watched = False  # the plant reports clearance and contacts at every physics step
         self.applied_input: np.ndarray | None = None  # the law's CompiledLaw.applied_input (set by the pipeline)
-        self.teams = [TeamBodies() for _ in range(x_ref.shape[1])]
         self._seeds = list(seeds)
         self.contact_steps: list[tuple[int, np.ndarray]] = []  # (k, teams with a contact in hold k)
         self.filter_steps: list[tuple[int, np.ndarray]] = []  # (k, robots (B, n) the filter changed)
         self.reset()
 
     def reset(self) -> None:
-        B = len(self.teams)
-        self.teams = [TeamBodies() for _ in range(B)]
+        self.record = _Record(self._teams)
         self._rng = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,))) for seed in self._seeds]
         self._held: np.ndarray | None = None  # (B, n) control periods each robot has been held with a large error
         self._offsets: np.ndarray | None = None
@@ -120,29 +149,29 @@ class BodyGuard:
         return nominal, safe
 
     def _record_filter(self, k: int, nominal, safe, step, z: np.ndarray) -> None:
-        changed = step.changed
+        changed, r = step.changed, self.record
         if changed.any():
             self.filter_steps.append((k, changed.copy()))
-        correction = np.sqrt(((safe - nominal) ** 2).sum(axis=2)).sum(axis=1) * self.h
+        r.correction += np.sqrt(((safe - nominal) ** 2).sum(axis=2)).sum(axis=1) * self.h
         error = np.abs(z - self._reference[k][:, None, :]).max(axis=2)  # the law's tracking error (formation frame)
         before = self._held if self._held is not None else np.zeros(changed.shape, dtype=np.int64)
         held = changed & (error >= self.tolerance[:, None])
         self._held = now = np.where(held, before + 1, 0)
-        limit = int(round(DEADLOCK_S / self.h))
-        for b, team in enumerate(self.teams):
-            if changed[b].any():
-                team.filter_periods += 1
-                team.first_filter = k if team.first_filter < 0 else team.first_filter
-            team.correction += float(correction[b])
-            if step.infeasible[b].any():
-                team.infeasible += 1
-                team.first_infeasible = k if team.first_infeasible < 0 else team.first_infeasible
-            team.residual = max(team.residual, step.residual)
-            stuck = int(np.count_nonzero(now[b] == limit))
-            if stuck:
-                team.deadlocked += stuck
-                team.first_deadlock = k if team.first_deadlock < 0 else team.first_deadlock
+        active = changed.any(axis=1)
+        r.filter_periods += active
+        r.first("first_filter", active, k)
+        infeasible = step.infeasible.any(axis=1)
+        r.infeasible += infeasible
+        r.first("first_infeasible", infeasible, k)
+        np.maximum(r.residual, step.residual, out=r.residual)
+        stuck = np.count_nonzero(now == int(round(DEADLOCK_S / self.h)), axis=1)
+        r.deadlocked += stuck
+        r.first("first_deadlock", stuck > 0, k)
 
+    @property
+    def teams(self) -> list[TeamBodies]:
+        """Each team's record."""
+        return [self.record.team(b) for b in range(len(self.record.min_distance))]
 
     def observe(self, k: int, y: np.ndarray, watched: tuple | None) -> None:
         """Clearance and contacts of the hold that ended at sample ``k`` (``y`` its positions, ``watched`` the plant's report)."""
@@ -152,13 +181,16 @@ class BodyGuard:
             pairs = np.stack([i, j], axis=1)
         else:
             distance, i, j, contact, pairs = watched
-        clearance = distance - 2.0 * self.footprint
-        for b, team in enumerate(self.teams):
-            if clearance[b] < team.min_distance:
-                team.min_distance, team.min_step, team.min_pair = float(clearance[b]), k, (int(i[b]), int(j[b]))
-            if contact[b]:
-                team.contact_periods += 1
-                if team.first_contact < 0:
-                    team.first_contact, team.contact_pair = k, (int(pairs[b][0]), int(pairs[b][1]))
+        r = self.record
+        closer = distance - 2.0 * self.footprint < r.min_distance
+        if closer.any():
+            r.min_distance[closer] = distance[closer] - 2.0 * self.footprint
+            r.min_step[closer] = k
+            r.min_pair[closer] = np.stack([i, j], axis=1)[closer]
+        if contact.any():
+            r.contact_periods += contact
+            new = contact & (r.first_contact < 0)
+            r.contact_pair[new] = np.asarray(pairs)[new]
+            r.first("first_contact", contact, k)
         if np.any(contact):
             self.contact_steps.append((k, np.asarray(contact, dtype=bool).copy()))
