@@ -54,12 +54,26 @@ def _table(out: Path) -> list[dict]:
 
 
 def _filter_share() -> float:
-    """The filter's share of one formation-50 run's loop time (both measured by the run)."""
+    """The filter's share of one formation-50 run's loop time: the filter's calls timed around the library's function."""
     from consensus_mj import simulate
+    from consensus_mj.control import safety
 
-    m = simulate("formation-50").metrics
-    assert m.safety is not None
-    return m.safety.filter_wall_time_s / m.wall_time_s
+    spent = [0.0]
+    original = safety.filter_commands
+
+    def timed(*args, **kwargs):
+        started = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - started
+
+    safety.filter_commands = timed
+    try:
+        m = simulate("formation-50").metrics
+    finally:
+        safety.filter_commands = original
+    return spent[0] / m.wall_time_s
 
 
 def main() -> int:

@@ -47,7 +47,9 @@ def _still_scenario(rng: np.random.Generator, *, plant: str, intersample: str, o
         "disturbance": {"enabled": wind, "xi0": [0.3, 0.2]} if wind else {"enabled": False},
         "observer": {"enabled": observer, "poles": sorted(rng.uniform(-4.0, -0.5, size=2).tolist())} if observer
         else {"enabled": False},
-        "plant": {"kind": plant, "robot": robot, "kv": float(rng.uniform(50, 300)), "mass": float(rng.uniform(0.5, 2))},
+        # Contacts off: the certified servo model has no contact forces, and these random teams may overlap.
+        "plant": {"kind": plant, "robot": robot, "kv": float(rng.uniform(50, 300)), "mass": float(rng.uniform(0.5, 2)),
+                  "contacts": False},
     }
     return build(data, source="<test>", default_name="t", base_dir=None, source_bytes=b"")
 

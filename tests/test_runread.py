@@ -144,10 +144,12 @@ def test_render_refuses_a_corrupt_run_directory_in_one_line(good_run, tmp_path):
 def test_a_sweep_directory_is_plotted_and_a_foreign_one_refused(tmp_path):
     pytest.importorskip("matplotlib")
     from consensus_mj.io.sweepout import columns
+    from consensus_mj.sim.sweep import BODY_METRICS
 
     sweep = tmp_path / "sweep"
     sweep.mkdir()
-    header = columns(["controller.gamma"], False)  # gamma, seed, status, the five metrics, wall_time_share_s
+    # A sweep of 0.3 (no body columns): gamma, seed, status, the five metrics, wall_time_share_s.
+    header = [c for c in columns(["controller.gamma"], False) if c not in BODY_METRICS]
     lines = [",".join(header), "1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2", "1.0,2,ok,0.12,0.2,3,0.01,0.5,0.2",
              "2.0,1,ok,0.2,0.3,4,0.02,0.6,0.3", "2.0,2,diverged,,,,,,0.3"]
     (sweep / "runs.csv").write_text("\n".join(lines) + "\n")
@@ -166,10 +168,11 @@ def test_plot_checks_every_row_of_a_sweep_and_says_when_it_is_unfinished(tmp_pat
     pytest.importorskip("matplotlib")
     from consensus_mj.cli import main
     from consensus_mj.io.sweepout import columns
+    from consensus_mj.sim.sweep import BODY_METRICS
 
     sweep = tmp_path / "sweep"
     sweep.mkdir()
-    head = ",".join(columns(["controller.gamma"], False))
+    head = ",".join(c for c in columns(["controller.gamma"], False) if c not in BODY_METRICS)  # a sweep of 0.3
     (sweep / "runs.csv").write_text(head + "\n1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2\n1.0,2,ok,0.1\n")  # killed mid-row
     assert main(["plot", str(sweep)]) == 2
     err = capsys.readouterr().err

@@ -223,7 +223,9 @@ def test_sweep_directory_rows_equal_pipeline_runs_and_summary(tmp_path):
                                settling_time=on.tracking.settling_time,
                                rms_estimation_error=on.disturbance.rms_estimation_error_after_transient,
                                dobc_improvement=off.tracking.rms_after_transient / on.tracking.rms_after_transient,
-                               control_energy=on.control_energy)
+                               control_energy=on.control_energy, min_clearance=on.safety.min_clearance,
+                               contact_periods=float(on.safety.contact_periods),
+                               filter_active_fraction=on.safety.filter_active_fraction, deadlocks=float(on.safety.deadlocks))
         assert without_wall([row]) == without_wall([as_written(expected)])  # equal at the precision written
     summary = json.loads((out / "summary.json").read_text())
     stats = summary["overall"]["metrics"]["rms_after_transient"]
@@ -280,7 +282,7 @@ def test_a_resume_with_fewer_points_keeps_the_other_rows(tmp_path):
     (lambda t: t.replace(",ok,", ",running,", 1), "runs.csv:2: status: expected one of ok, diverged, error"),
     (lambda t: t.replace("\n2,ok,", "\nx,ok,", 1), "runs.csv:3: seed: expected an integer"),
     (lambda t: t + t.splitlines()[1] + "\n", "runs.csv:4: the point seed 1 is there twice"),
-    (lambda t: t + "1,ok\n", "runs.csv:4: expected 8 cells, got 2"),
+    (lambda t: t + "1,ok\n", "runs.csv:4: expected 12 cells, got 2"),
     (lambda t: _set_cell(t, 1, "rms_after_transient", "banana"), "runs.csv:2: rms_after_transient: expected a number or nothing"),
     (lambda t: _set_cell(t, 1, "rms_after_transient", "1e999"), "runs.csv:2: rms_after_transient: expected a finite number"),
     (lambda t: _set_cell(t, 2, "rms_after_transient", "-5"), "runs.csv:3: rms_after_transient: expected a number >= 0"),
@@ -541,10 +543,15 @@ def test_a_sweep_of_version_0_2_resumes_and_its_column_takes_its_new_name(tmp_pa
     out = tmp_path / "old"
     first = run_sweep(scenario, plan_points("1-2"), out=out, workers=1)
     csv_path = out / "runs.csv"
-    lines = csv_path.read_text().splitlines(keepends=True)
-    assert lines[0].rstrip("\n").endswith(",wall_time_share_s")
-    csv_path.write_text(lines[0].replace("wall_time_share_s", "wall_time_s") + "".join(lines[1:]))
+    rows = list(csv.reader(csv_path.read_text().splitlines()))
+    assert rows[0][-1] == "wall_time_share_s"
+    # What 0.2 wrote: no body columns (0.4), the time column under its old name.
+    kept = [i for i, name in enumerate(rows[0]) if name not in sw.BODY_METRICS]
+    old = [[row[i] for i in kept] for row in rows]
+    old[0][-1] = "wall_time_s"
+    csv_path.write_text("".join(",".join(row) + "\n" for row in old))
     resumed = run_sweep(scenario, plan_points("1-3"), out=out, workers=1, resume=True)
     assert resumed.resumed == 2 and resumed.complete
-    assert without_wall(resumed.rows[:2]) == without_wall(first.rows)
+    blank = {name: None for name in sw.BODY_METRICS}  # the old rows have none
+    assert without_wall(resumed.rows[:2]) == without_wall([replace(r, **blank) for r in first.rows])
     assert csv_path.read_text().splitlines()[0].endswith(",wall_time_share_s")

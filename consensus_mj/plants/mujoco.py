@@ -168,24 +168,28 @@ def build_team_xml(
     template = load_robot_template(robot)
     arena.set("model", f"team_{n}_{robot}")
     _find(arena, "option").set("timestep", repr(float(timestep)))
-    diff_drive = robot == DIFF_DRIVE
-    params = None
-    if diff_drive:
-        if handle_offset is None or wheel_kv is None or friction is None:
-            raise ValueError("a differential-drive team needs handle_offset, wheel_kv and friction")
-        params = {"handle_offset": float(handle_offset), "wheel_kv": float(wheel_kv), "friction": float(friction)}
+    params = _drive_params(robot, handle_offset, wheel_kv, friction)
     _find(arena, "default").append(_robot_defaults(template, kv=kv, contacts=contacts, params=params))
     body_template = _find(template, "worldbody/body[@name='robot']")
     _scale_mass(body_template, mass, params)
     _add_robots(arena, template, body_template, positions, params)
-    if contacts and team_size is not None:
-        _team_collision_bits(_find(arena, "worldbody"), positions.shape[0], team_size)
     worldbody = _find(arena, "worldbody")
+    if contacts and team_size is not None:
+        _team_collision_bits(worldbody, positions.shape[0], team_size)
     _add_leader(worldbody, body_template, leader_position)
     _aim_camera(_find(worldbody, "camera[@name='overview']"),
                 frame if frame is not None else (positions.min(axis=0), positions.max(axis=0)))
     ET.indent(arena, space="  ")
     return ET.tostring(arena, encoding="unicode") + "\n"
+
+
+def _drive_params(robot: str, handle_offset: float | None, wheel_kv: float | None, friction: float | None) -> dict | None:
+    """The wheeled robot's parameters (None for the slide robots)."""
+    if robot != DIFF_DRIVE:
+        return None
+    if handle_offset is None or wheel_kv is None or friction is None:
+        raise ValueError("a differential-drive team needs handle_offset, wheel_kv and friction")
+    return {"handle_offset": float(handle_offset), "wheel_kv": float(wheel_kv), "friction": float(friction)}
 
 
 def _add_leader(worldbody: ET.Element, body_template: ET.Element, leader_position: np.ndarray | None) -> None:

@@ -14,12 +14,11 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.safety import filter_commands
+from ..control import safety as filtering
 from ..model.formation import Formation, nearest_pairs
 from ..model.safety import SafetyDesign
 
@@ -121,7 +120,6 @@ class BodyGuard:
         self._held: np.ndarray | None = None  # (B, n) control periods each robot has been held with a large error
         self._offsets: np.ndarray | None = None
         self.contact_steps, self.filter_steps = [], []
-        self.filter_seconds = 0.0  # wall time spent in the filter since reset (the batch's)
 
     @property
     def filters(self) -> bool:
@@ -142,9 +140,7 @@ class BodyGuard:
         if self.design is None:
             return nominal, nominal
         sensed = y if not self.noise else y + np.stack([g.normal(0.0, self.noise, y.shape[1:]) for g in self._rng])
-        started = time.perf_counter()
-        safe, step = filter_commands(sensed, nominal, self.leader_velocity[k], self.design)
-        self.filter_seconds += time.perf_counter() - started
+        safe, step = filtering.filter_commands(sensed, nominal, self.leader_velocity[k], self.design)
         self._record_filter(k, nominal, safe, step, z)
         return nominal, safe
 

@@ -79,7 +79,7 @@ def body_results(p, out, b: int, *, tracking: TrackingMetrics, saturation: Satur
             filter_active_periods=active, filter_active_fraction=active / steps if guard.design is not None else None,
             filter_first_t=_time(team.first_filter, h), filter_correction_integral=team.correction,
             infeasible_steps=team.infeasible, max_residual=team.residual, deadlocks=team.deadlocked,
-            first_deadlock_t=_time(team.first_deadlock, h), filter_wall_time_s=guard.filter_seconds / len(guard.teams))
+            first_deadlock_t=_time(team.first_deadlock, h))
         contact_t = np.array([k * h for k, teams in guard.contact_steps if teams[b]], dtype=float)
         filter_t = np.array([k * h for k, robots in guard.filter_steps if robots[b].any()], dtype=float)
     formation = None

@@ -205,7 +205,6 @@ class SafetyMetrics:
     max_residual: float = 0.0  # largest constraint violation of a filtered command [m^2/s]
     deadlocks: int = 0  # robots held by the filter for more than 1 s with a formation error above the settling band
     first_deadlock_t: float | None = None
-    filter_wall_time_s: float = 0.0  # the run's share of its batch's time in the filter (wall clock)
 
 
 @dataclass(frozen=True)
