@@ -74,7 +74,7 @@ def _plant_state(plant, r: int) -> np.ndarray:
     return np.stack([q, w], axis=-1)
 
 
-LAWS = (LawKind.DOBC, LawKind.LAW7, LawKind.ESO, LawKind.PI)
+LAWS = (LawKind.DOBC, LawKind.LAW7, LawKind.ESO, LawKind.PI, LawKind.IMP)
 CASES = [(plant, inter, law) for plant in ("ideal", "mujoco") for inter in ("hold", "model") for law in LAWS]
 
 

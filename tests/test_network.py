@@ -36,7 +36,7 @@ def test_zero_impairments_run_exactly_todays_arrays():
     assert zeros.metrics.network is None
 
 
-LAWS = ["dobc", "law7", "eso", "pi"]
+LAWS = ["dobc", "law7", "eso", "pi", "imp"]
 
 
 @pytest.mark.parametrize("law", LAWS)

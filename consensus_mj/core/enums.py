@@ -54,7 +54,8 @@ class LawKind(StrEnum):
     DOBC = "dobc"  # law (26) with the disturbance observer (21)
     LAW7 = "law7"  # law (7), no observer
     ESO = "eso"  # law (7) minus a linear extended-state observer's estimate (no W needed)
-    PI = "pi"  # law (7) plus integral action on the consensus term
+    PI = "pi"  # law (7) plus integral action on the consensus term (compiles to law (7) at gamma + ki)
+    IMP = "imp"  # law (7) plus a distributed internal model of W driven by the consensus term
     PYTHON = "python"  # a user's Controller (controller.object): user code
 
 
@@ -106,6 +107,8 @@ class Omitted(StrEnum):
     NO_CQLF_NEEDED = "not needed"
     LAW_NOT_COVERED = "the law declares no linear map (a user's 'python' law): nothing to certify"
     UNSTABLE_LOOP = "the loop is not (mean-square) stable: nothing stationary to predict"
+    NOT_LAW7 = ("this law's continuous loop is not law (7)'s loop (14) (an internal model driven by the consensus term, "
+                "without separation; or a user's law): Theorem 4 and (14) say nothing about it")
     NOT_SETTLED = ("the second moment did not settle within the iteration limit (a loop near or beyond its mean-square "
                    "stability limit)")
 

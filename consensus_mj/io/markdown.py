@@ -19,7 +19,7 @@ import numpy as np
 from ..core.enums import Coverage, LawKind, Omitted, PlantKind
 from ..model.certificate import Basis, Certificate, Problem, ProblemKind
 from ..model.certify import TRANSIENT_WARNING_RATIO
-from ..sim.proof import LAW_TITLES, fmt_bound, network_text, verdict_text
+from ..sim.proof import LAW_TITLES, continuous_text, fmt_bound, network_text, verdict_text
 from ..sim.results import RunMetrics, RunResult, rms_ratio
 from ..spec.schema import Scenario
 from .scene import GraphFacts
@@ -317,8 +317,13 @@ def _continuous_section(c: Certificate) -> list[str]:
     """The paper's continuous-time conditions: information, the run is sampled."""
     ct = c.continuous
     real_only = "every eigenvalue of L_bar is real: no bound"
+    head = f"**The paper's continuous-time conditions (information; {THEORY}, section 2)**"
+    if ct.law7_gain is None:
+        return [head, f"- {continuous_text(c)}; for law (7) on these graphs, bound (10) exact: "
+                      f"{quantity(ct.theorem4_bound_exact)}"]
+    pi = "" if ct.law7_gain == c.gamma else f" (on gamma + ki = {ct.law7_gain:g}: the PI is law (7) at gamma + ki)"
     return [
-        f"**The paper's continuous-time conditions (information; {THEORY}, section 2)**",
+        head + pi,
         f"- Theorem 4 bound (10), exact: **{quantity(ct.theorem4_bound_exact)}**"
         + (f" ({real_only})" if math.isinf(ct.theorem4_bound_exact) else "")
         + f"; the paper's quoted form min Re/Im^2: {quantity(ct.theorem4_bound_paper_form)} ({THEORY}, section 3, erratum 5)",

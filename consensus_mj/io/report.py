@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from ..core.enums import Omitted
+from ..core.enums import LawKind, Omitted
 from ..model.certificate import Certificate, GainBound, NetworkFacts
-from ..sim.proof import LAW_NAMES, fmt_bound, verdict_text
+from ..sim.proof import LAW_NAMES, LAW_TITLES, continuous_text, fmt_bound, verdict_text
 from ..sim.results import RunResult, to_json
 
 __all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number"]
@@ -75,8 +75,13 @@ def _modes(c: Certificate) -> list[str]:
 
 def _observer(c: Certificate) -> list[str]:
     obs = c.observer
+    im = c.internal_model
+    if im is not None:
+        return [f"internal model (law 'imp'): eta' = W eta + G c, u = c + v - C eta; G = "
+                f"[{', '.join(f'{k:.6g}' for k in im.K)}] placed at controller.imp_poles: eig(W + G C) = "
+                f"{', '.join(_complex(p) for p in im.poles)}; no observer (21)"]
     if obs is None:
-        return ["observer: off (law (7), dhat = 0)"]
+        return ["observer: off (law (7), dhat = 0)" if c.law == LawKind.LAW7 else f"observer (21): none ({LAW_TITLES[c.law]})"]
     poles = ", ".join(_complex(p) for p in obs.poles)
     sym = ", ".join(f"{v:.4g}" for v in obs.symmetric_part_eigenvalues)
     placed = " (placed at the requested poles)" if obs.requested_poles is not None else ""
@@ -91,17 +96,25 @@ def _observer(c: Certificate) -> list[str]:
 
 def _sampled(c: Certificate) -> list[str]:
     sd, ct, sw = c.sampled, c.continuous, c.switching
+    law7 = ct.law7_gain is not None
+    none = "n/a (not law (7)'s loop (14))"  # the reason in full is the verdict's
     rows = [
-        ["gamma bound per mode (first crossing)", _bound10(ct.theorem4_bound_exact), _opt(sd.gamma_bound_per_mode)],
-        ["gamma bound for the schedule", _opt(ct.gamma_bound_schedule), _opt(sd.gamma_bound_schedule)],
-        ["growth rate at gamma [1/s]", _opt(ct.schedule_growth_rate_per_s), _opt(sd.schedule_growth_rate_per_s, sd.growth_omitted)],
-        ["common quadratic Lyapunov fn", _opt(sw.cqlf_continuous, sw.cqlf_omitted), _opt(sw.cqlf_sampled, sw.cqlf_omitted)],
+        ["gamma bound per mode (first crossing)", _bound10(ct.theorem4_bound_exact) if law7 else none,
+         _opt(sd.gamma_bound_per_mode)],
+        ["gamma bound for the schedule", _opt(ct.gamma_bound_schedule) if law7 else none, _opt(sd.gamma_bound_schedule)],
+        ["growth rate at gamma [1/s]", _opt(ct.schedule_growth_rate_per_s) if law7 else none,
+         _opt(sd.schedule_growth_rate_per_s, sd.growth_omitted)],
+        ["common quadratic Lyapunov fn", _opt(sw.cqlf_continuous, sw.cqlf_omitted) if law7 else none,
+         _opt(sw.cqlf_sampled, sw.cqlf_omitted)],
     ]
+    head = "continuous (paper)"
+    if law7 and ct.law7_gain != c.gamma:
+        head = "continuous (law (7) at gamma + ki)"
     radii = ", ".join(f"{m.name} {m.sampled_spectral_radius:.6f}" for m in c.modes if m.used)
     lines = [
         f"sampled data: {sd.law.value}, control period {sd.control_period:g} s, intersample {sd.intersample.value!r}, "
         f"plant: {sd.plant}; schedule: {sd.schedule.value}",
-        table(["", "continuous (paper)", "sampled (runs)"], rows, align="<>>"),
+        table(["", head, "sampled (runs)"], rows, align="<>>"),
         f"sampled spectral radius per mode: {radii}",
         f"dwell-time certificate (sampled): {_opt(sw.dwell_time_s, sw.dwell_omitted)}"
         + (f" s; shortest dwell in the run: {sw.min_dwell_in_run_s:g} s" if sw.min_dwell_in_run_s is not None else ""),
@@ -174,8 +187,8 @@ def analyze_text(certificate: Certificate) -> str:
     c = certificate
     lines = [f"scenario {c.scenario}: {c.agents} agents, axes {', '.join(c.axes)}, gamma = {c.gamma:g}"]
     lines += _modes(c)
-    lines.append(f"Theorem 4: gamma < {_bound10(c.continuous.theorem4_bound_exact)} (exact (10)); the paper's quoted form "
-                 f"gives {_bound10(c.continuous.theorem4_bound_paper_form)}")
+    lines.append(f"Theorem 4 (law (7)): gamma < {_bound10(c.continuous.theorem4_bound_exact)} (exact (10)); the paper's "
+                 f"quoted form gives {_bound10(c.continuous.theorem4_bound_paper_form)}; {continuous_text(c)}")
     lines += _observer(c)
     lines += _sampled(c)
     lines += _network(c)

@@ -122,6 +122,10 @@ class ContinuousFacts:
     theorem4_bound_paper_form: float
     schedule_growth_rate_per_s: float | None
     gamma_bound_schedule: GainBound
+    # The gain of law (7) whose continuous loop (14) is this law's continuous limit: gamma (the DOBC, law (7), the
+    # ESO: their observers' errors do not depend on the command), gamma + ki (PI); None when it is no law (7)'s
+    # (the internal model, a user's law): then (10) and (14) say nothing about the law.
+    law7_gain: float | None = None
 
 
 @dataclass(frozen=True)
@@ -274,6 +278,7 @@ class Certificate:
     verdict: Verdict
     network: NetworkFacts | None = None
     noise: NoiseFacts | None = None
+    internal_model: ObserverFacts | None = None  # law 'imp': its injection G as "K", eig(W + G C), controller.imp_poles
 
     @property
     def proven(self) -> bool:

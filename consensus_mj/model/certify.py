@@ -58,6 +58,8 @@ __all__ = [
     "schedule_growth_rate",
     "scan_bound",
     "continuous_matrix",
+    "continuous_poles",
+    "law7_gain",
     "continuous_growth_rate",
     "continuous_growth_rates",
     "schedule_growth_rates",
@@ -545,17 +547,65 @@ def _with_network(certificate: Certificate, loop: CompiledLoop, *, scan: bool, f
     return replace(certificate, network=network, noise=noise, verdict=verdict)
 
 
+def _gain_facts(W, C, K, requested_poles) -> ObserverFacts:
+    poles = analysis.observer_poles(W, C, K)
+    sym = analysis.lemma7_symmetric_eigenvalues(W, C, K)
+    return ObserverFacts(
+        observable=analysis.is_observable(W, C), K=tuple(float(k) for k in np.ravel(K)), poles=poles,
+        hurwitz=bool(np.all(poles.real < 0)), symmetric_part_eigenvalues=tuple(float(s) for s in sym),
+        negative_definite=bool(np.all(sym < 0)),
+        requested_poles=None if requested_poles is None else np.asarray(requested_poles, dtype=complex))
+
+
 def _observer_facts(loop: CompiledLoop, requested_poles) -> ObserverFacts | None:
     spec = loop.spec
     if spec.kind != LawKind.DOBC:
         return None
-    poles = analysis.observer_poles(spec.W, spec.C, spec.K)
-    sym = analysis.lemma7_symmetric_eigenvalues(spec.W, spec.C, spec.K)
-    return ObserverFacts(
-        observable=analysis.is_observable(spec.W, spec.C), K=tuple(float(k) for k in np.ravel(spec.K)), poles=poles,
-        hurwitz=bool(np.all(poles.real < 0)), symmetric_part_eigenvalues=tuple(float(s) for s in sym),
-        negative_definite=bool(np.all(sym < 0)),
-        requested_poles=None if requested_poles is None else np.asarray(requested_poles, dtype=complex))
+    return _gain_facts(spec.W, spec.C, spec.K, requested_poles)
+
+
+def _internal_model_facts(loop: CompiledLoop) -> ObserverFacts | None:
+    """Law 'imp': its injection ``G`` (as ``K``) and ``eig(W + G C)``, the poles ``controller.imp_poles`` placed."""
+    spec = loop.spec
+    if spec.kind != LawKind.IMP or spec.imp_G is None:
+        return None
+    facts = _gain_facts(spec.W, spec.C, spec.imp_G, None)
+    from dataclasses import replace
+
+    return replace(facts, requested_poles=facts.poles)
+
+
+def law7_gain(spec) -> float | None:
+    """The gain of law (7) whose continuous loop (14) is the law's continuous limit (``ContinuousFacts.law7_gain``)."""
+    if spec.kind in (LawKind.DOBC, LawKind.LAW7, LawKind.ESO):
+        return float(spec.gamma)
+    if spec.kind == LawKind.PI:
+        return float(spec.gamma) + float(spec.ki)
+    return None
+
+
+def continuous_poles(spec, eig: np.ndarray) -> np.ndarray:
+    """The poles of the law's continuous closed loop for the eigenvalues ``eig`` of ``L_bar`` (its ``h -> 0`` limit).
+
+    Law (7)'s (16) at :func:`law7_gain`, with the DOBC's observer poles and
+    the ESO's double pole at ``-eso_bandwidth`` (cascades: their errors do not
+    depend on the command); for ``"imp"`` the roots, for each ``lambda``, of
+    ``(s^2 + gamma lambda) det(sI - W) + lambda s det(sI - W - G C)`` (the
+    loop ``u = c + v - C eta``, ``eta' = W eta + G c``, ``c = -lambda delta``).
+    """
+    lam = np.asarray(eig, dtype=complex)
+    if spec.kind == LawKind.IMP:
+        a = np.poly(np.asarray(spec.W, dtype=float))
+        p = np.poly(np.asarray(spec.W, dtype=float) + np.outer(spec.imp_G, spec.C))
+        roots = [np.roots(np.polyadd(np.polymul([1.0, 0.0, spec.gamma * z], a), z * np.polymul([1.0, 0.0], p)))
+                 for z in lam]
+        return np.concatenate(roots)
+    poles = analysis.tracking_poles(lam, law7_gain(spec))
+    if spec.kind == LawKind.DOBC:
+        poles = np.concatenate([poles, analysis.observer_poles(spec.W, spec.C, spec.K)])
+    elif spec.kind == LawKind.ESO:
+        poles = np.concatenate([poles, [-float(spec.eso_bandwidth)]])
+    return poles
 
 
 def _mode_facts(loop: CompiledLoop, observer: ObserverFacts | None) -> tuple[ModeFacts, ...]:
@@ -563,9 +613,7 @@ def _mode_facts(loop: CompiledLoop, observer: ObserverFacts | None) -> tuple[Mod
     facts = []
     for index, graph in enumerate(loop.graphs):
         eig = analysis.pinned_laplacian_eigenvalues(graph)
-        abscissa = analysis.spectral_abscissa(analysis.tracking_poles(eig, loop.spec.gamma))
-        if observer is not None:
-            abscissa = max(abscissa, float(np.max(observer.poles.real)))
+        abscissa = analysis.spectral_abscissa(continuous_poles(loop.spec, eig))
         unreachable = graph.unreachable()
         facts.append(ModeFacts(
             name=graph.name, used=index in used, leader_reaches_all=unreachable.size == 0,
@@ -650,25 +698,30 @@ def _sampled(loop: CompiledLoop, segments: Segments, modes: tuple[ModeFacts, ...
 
 
 def _continuous(loop: CompiledLoop, segments: Segments, modes: tuple[ModeFacts, ...], full: bool) -> ContinuousFacts:
+    """The paper's continuous facts of law (7) at the law's :func:`law7_gain` (none for a law whose loop is not (14))."""
     used = [m for m in modes if m.used]
     bound = min(m.theorem4_bound_exact for m in used)
     paper = min(m.theorem4_bound_paper_form for m in used)
+    gain = law7_gain(loop.spec)
+    if gain is None:
+        return ContinuousFacts(bound, paper, None, GainBound(None, omitted=Omitted.NOT_LAW7), law7_gain=None)
     if segments.kind != ScheduleKind.PERIODIC:  # one mode, or the one persisting after the last switch
         final = modes[segments.final]
-        return ContinuousFacts(bound, paper, final.continuous_abscissa, GainBound(final.theorem4_bound_exact, resolution=None))
+        return ContinuousFacts(bound, paper, final.continuous_abscissa, GainBound(final.theorem4_bound_exact, resolution=None),
+                               law7_gain=gain)
     if not full:
-        return ContinuousFacts(bound, paper, None, GainBound(None, omitted=Omitted.NOT_NEEDED))
+        return ContinuousFacts(bound, paper, None, GainBound(None, omitted=Omitted.NOT_NEEDED), law7_gain=gain)
     laplacians = _laplacians(loop)
-    growth = continuous_growth_rate(loop.spec.gamma, laplacians, segments, loop.h)
+    growth = continuous_growth_rate(gain, laplacians, segments, loop.h)
     if 2 * loop.n_agents > BISECT_MAX_DIM:
-        return ContinuousFacts(bound, paper, growth, GainBound(None, omitted=Omitted.SIZE_LIMIT))
+        return ContinuousFacts(bound, paper, growth, GainBound(None, omitted=Omitted.SIZE_LIMIT), law7_gain=gain)
 
 
     def stable(gammas: np.ndarray) -> np.ndarray:
         rates = continuous_growth_rates(gammas, laplacians, segments, loop.h)
         return np.zeros(len(gammas), dtype=bool) if rates is None else rates < 0
 
-    return ContinuousFacts(bound, paper, growth, scan_bound(stable, pockets=True, rel_tol=1e-4))
+    return ContinuousFacts(bound, paper, growth, scan_bound(stable, pockets=True, rel_tol=1e-4), law7_gain=gain)
 
 
 def _switching(loop: CompiledLoop, segments: Segments, growth: float | None, full: bool) -> SwitchingFacts:
@@ -681,8 +734,9 @@ def _switching(loop: CompiledLoop, segments: Segments, growth: float | None, ful
     if full:
         M0, M1 = loop.closed.reduced
         cq_omitted = None if n * M0.shape[0] <= LMI_MAX_DIM else Omitted.SIZE_LIMIT
-        if 2 * n <= LMI_MAX_DIM:
-            cq_c = common_quadratic_lyapunov([continuous_matrix(L, loop.spec.gamma) for L in Ls], discrete=False)
+        gain = law7_gain(loop.spec)
+        if 2 * n <= LMI_MAX_DIM and gain is not None:
+            cq_c = common_quadratic_lyapunov([continuous_matrix(L, gain) for L in Ls], discrete=False)
         if cq_omitted is None:
             cq_s = common_quadratic_lyapunov([mode_matrix(L, M0, M1) for L in Ls], discrete=True, scale=h)
     if full or growth is None:
@@ -770,4 +824,4 @@ def _certify(loop: CompiledLoop, *, name: str, axes: tuple[str, ...], requested_
     verdict = _verdict(loop, modes, observer, sampled, switching)
     return Certificate(scenario=name, agents=loop.n_agents, axes=tuple(axes), gamma=float(loop.spec.gamma),
                        law=loop.spec.kind, modes=modes, observer=observer, sampled=sampled, continuous=continuous,
-                       switching=switching, verdict=verdict)
+                       switching=switching, verdict=verdict, internal_model=_internal_model_facts(loop))

@@ -70,13 +70,16 @@ class LawSpec:
     Attributes
     ----------
     kind : LawKind
-        ``DOBC`` (law (26) with observer (21)) or ``LAW7`` (no observer, ``dhat = 0``).
+        ``DOBC`` (law (26) with observer (21)), ``LAW7`` (no observer, ``dhat = 0``), ``ESO``, ``PI``, ``IMP``
+        (:func:`_compile_eso`, :func:`_compile_pi`, :func:`_compile_imp`) or ``PYTHON``.
     gamma : float
         Gain of (7).
     h : float
         Control period [s].
     W : ndarray (m, m); C, K : ndarray (m,)
-        The observer's exosystem model and gain (unused by ``LAW7``).
+        The observer's exosystem model and gain (unused by ``LAW7``; ``IMP`` uses ``W`` and ``C``, not ``K``).
+    imp_G : ndarray (m,), optional
+        ``IMP``: the internal model's injection gain (``eig(W + imp_G C) = controller.imp_poles``).
     intersample : Intersample
     """
 
@@ -89,6 +92,7 @@ class LawSpec:
     intersample: Intersample = Intersample.MODEL
     eso_bandwidth: float = 10.0
     ki: float = 1.0
+    imp_G: np.ndarray | None = None  # law IMP: the internal model's injection gain (m,), eig(W + imp_G C) = imp_poles
     user: Any = None  # law PYTHON: the user's factory (its optional ``linear_map(spec)`` declares the map)
     user_name: str = ""  # law PYTHON: "module:factory"
 
@@ -103,9 +107,16 @@ class LawSpec:
             extra = (float(self.eso_bandwidth),)
         elif self.kind == LawKind.PI:
             extra = (float(self.ki),)
+        elif self.kind == LawKind.IMP:
+            extra = (np.ascontiguousarray(self._imp_gain(), dtype=float).tobytes(),)
         elif self.kind == LawKind.PYTHON:
             extra = (self.user_name, id(self.user))
         return (self.kind.value, float(self.gamma), float(self.h), np.shape(self.W), arrays, self.intersample.value) + extra
+
+    def _imp_gain(self) -> np.ndarray:
+        if self.imp_G is None:
+            raise ValueError("law 'imp' needs its injection gain imp_G (from controller.imp_poles)")
+        return np.asarray(self.imp_G, dtype=float).reshape(-1)
 
     @property
     def declares_map(self) -> bool:
@@ -257,6 +268,8 @@ def _compile(spec: LawSpec) -> CompiledLaw:
         return _compile_eso(spec)
     if spec.kind == LawKind.PI:
         return _compile_pi(spec)
+    if spec.kind == LawKind.IMP:
+        return _compile_imp(spec)
     if spec.kind == LawKind.PYTHON:
         return _compile_user(spec)
     co = _coefficients(spec)
@@ -385,6 +398,74 @@ def _compile_eso(spec: LawSpec) -> CompiledLaw:
     xbar = xhat + spec.h * u + spec.h * dhat
     return _finish(spec, co, [r["p_next"], xbar, dhat, u, r["v"], dhat], exogenous, init=np.array([0.0, 1.0, 0.0]),
                    names=("p", "xbar", "dhat"), shift=np.array([0.0, 1.0, 0.0]))
+
+
+@lru_cache(maxsize=256)
+def _imp_discrete(W_bytes: bytes, m: int, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Phi, G_W, G2)``: ``expm(W h)``, ``int_0^h expm(W s) ds`` and ``int_0^h int_0^s expm(W r) dr ds``.
+
+    One block exponential (Van Loan): the (1, 3) block of
+    ``expm([[W, I, 0], [0, 0, I], [0, 0, 0]] h)`` is ``int_0^h expm(W r) (h - r) dr``,
+    the double integral.
+    """
+    from scipy.linalg import expm
+
+    W = np.frombuffer(W_bytes).reshape(m, m)
+    block = np.zeros((3 * m, 3 * m))
+    block[:m, :m] = W
+    block[:m, m:2 * m] = np.eye(m)
+    block[m:2 * m, 2 * m:] = np.eye(m)
+    E = expm(block * h)
+    out = (E[:m, :m].copy(), E[:m, m:2 * m].copy(), E[:m, 2 * m:].copy())
+    for array in out:
+        array.setflags(write=False)
+    return out
+
+
+def _compile_imp(spec: LawSpec) -> CompiledLaw:
+    """Law (7) plus a distributed internal model of the exosystem (the docstring's ``"imp"``).
+
+    Per agent and axis, in continuous time, ``u = c + v - C eta`` and
+    ``eta' = W eta + G c``: the internal model carries ``W``'s modes and is
+    driven by the same consensus term ``c`` as law (7)'s ``v``; at steady
+    state ``-C eta`` cancels ``d`` (the internal model principle), without
+    the agent's own position or command (unlike observer (21)). ``G`` is
+    ``spec.imp_G`` (``eig(W + G C) = controller.imp_poles``). Sampled exactly
+    with ``c`` held over ``[t_k, t_k + h)``::
+
+        eta_{k+1} = Phi eta_k + G_W G c_k                          (Phi = expm(W h), G_W = int_0^h expm(W s) ds)
+        dhat_k    = C eta_k                                        (the internal model's implicit estimate of d)
+        u_k       = kappa c_k + v_k + rho_k - D eta_k - (C G2 G / h if "model" else 0) c_k
+
+    with ``kappa``, ``rho`` as law (7)'s and, by ``intersample``, ``D = C`` (``"hold"``) or
+    ``D = C G_W / h`` (``"model"``: with the ``c_k`` term, the exact mean of
+    ``C eta`` over the hold, ``G2 = int_0^h int_0^s expm(W r) dr ds``). The state is
+    ``[p, zeta]`` with ``zeta_{k-1} = eta_k`` (the part of the next update
+    already known), ``p`` law (7)'s; zero initial estimates, ``init = 0``; no
+    own-position column, so ``shift = 0``. docs/robustness.md gives the
+    design rule of ``imp_poles`` and its limits.
+    """
+    co = _coefficients(spec)
+    W = np.ascontiguousarray(spec.W, dtype=float)
+    C = np.ascontiguousarray(spec.C, dtype=float).reshape(-1)
+    G = spec._imp_gain()
+    m = W.shape[0]
+    if G.shape != (m,):
+        raise ValueError(f"law 'imp': the injection gain has {G.shape[0]} entries, W is {m}x{m}")
+    Phi, G_W, G2 = _imp_discrete(W.tobytes(), m, float(spec.h))
+    exogenous = EXOGENOUS if co.uses_rho else ("dv0",)
+    q = 1 + m
+    width = q + 2 + len(exogenous)
+    r = _law7_rows(co, width, q)
+    eta = np.eye(m, width, 1)  # eta_k = zeta_{k-1}
+    if co.uses_rho:
+        u = r["u7"] - (C @ G_W / spec.h) @ eta - (C @ G2 @ G / spec.h) * r["c"]
+    else:
+        u = r["u7"] - C @ eta
+    eta_next = Phi @ eta + np.outer(G_W @ G, r["c"])
+    rows = [r["p_next"], *eta_next, u, r["v"], C @ eta]
+    names = ("p",) + tuple(f"eta{j + 1}" for j in range(m))
+    return _finish(spec, co, rows, exogenous, init=np.zeros(q), names=names, shift=np.zeros(q))
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from ..core.memo import IdentityMemo
 from ..model.certificate import Basis, Certificate, GainBound, ProblemKind
 from ..model.certify import certify
 from ..model.closedloop import CompiledLoop, PlantModel
+from ..model.analysis import place_observer
 from ..model.law import LawSpec
 from ..model.network import Impairments
 from ..spec.schema import Scenario
@@ -28,7 +29,8 @@ from .eigenstore import ensure_eigenvalues
 from .userlaw import load_user_law
 
 __all__ = ["LAW_NAMES", "LAW_TITLES", "Unproven", "law_kind", "law_spec", "plant_model", "impairments", "compile_loop",
-           "evaluation_window", "prove", "gate", "verdict_text", "refusal_text", "fmt_bound", "network_text"]
+           "evaluation_window", "prove", "gate", "verdict_text", "continuous_text", "refusal_text", "fmt_bound",
+           "network_text"]
 
 
 class Unproven(BadInput):
@@ -52,9 +54,33 @@ def law_spec(scenario: Scenario, kind: LawKind) -> LawSpec:
     c, o = scenario.controller, scenario.observer
     assert o.W is not None and o.C is not None and o.K is not None  # settled by spec.checks.settle
     user = load_user_law(scenario) if kind == LawKind.PYTHON else None
+    imp_G = _imp_gain(o.W, o.C, c.requested_imp_poles()) if kind == LawKind.IMP else None
     return LawSpec(kind=kind, gamma=float(c.gamma), h=float(c.control_period), W=o.W, C=o.C, K=o.K,
-                   intersample=c.intersample, eso_bandwidth=float(c.eso_bandwidth), ki=float(c.ki), user=user,
-                   user_name=c.object or "" if kind == LawKind.PYTHON else "")
+                   intersample=c.intersample, eso_bandwidth=float(c.eso_bandwidth), ki=float(c.ki), imp_G=imp_G,
+                   user=user, user_name=c.object or "" if kind == LawKind.PYTHON else "")
+
+
+def _imp_gain(W: np.ndarray, C: np.ndarray, poles: np.ndarray | None) -> np.ndarray:
+    """The internal model's injection ``G`` with ``eig(W + G C) = controller.imp_poles`` (settled by spec.checks)."""
+    assert poles is not None  # settled by spec.checks.settle
+    key = (np.ascontiguousarray(W, dtype=float).tobytes(), np.ascontiguousarray(C, dtype=float).tobytes(),
+           np.ascontiguousarray(poles, dtype=complex).tobytes(), W.shape[0])
+    found = _IMP_GAINS.get(key)
+    if found is None:
+        if len(_IMP_GAINS) >= 256:
+            _IMP_GAINS.clear()
+        try:
+            G = np.asarray(place_observer(W, C, poles), dtype=float)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
+            raise BadInput(f"controller.imp_poles: pole placement failed ({' '.join(str(error).split())})") from None
+        if not np.all(np.isfinite(G)):
+            raise BadInput("controller.imp_poles: pole placement failed (the gain is not finite)")
+        G.setflags(write=False)
+        found = _IMP_GAINS[key] = G
+    return found
+
+
+_IMP_GAINS: dict[tuple, np.ndarray] = {}
 
 
 # One plant model and one compiled loop per distinct content, shared by the
@@ -155,10 +181,11 @@ def fmt_bound(bound: GainBound | float | None) -> str:
 # How each law is named in reports, summaries, recordings and figures.
 # Short names for one-line summaries and tables.
 LAW_NAMES = {LawKind.DOBC: "DOBC", LawKind.LAW7: "law (7)", LawKind.ESO: "ESO", LawKind.PI: "PI",
-             LawKind.PYTHON: "user law"}
+             LawKind.IMP: "IMP", LawKind.PYTHON: "user law"}
 LAW_TITLES = {LawKind.DOBC: "DOBC (26) + observer (21)", LawKind.LAW7: "law (7), no observer",
-              LawKind.ESO: "law (7) + extended-state observer", LawKind.PI: "law (7) + integral action",
-              LawKind.PYTHON: "user law (python)"}
+              LawKind.ESO: "law (7) + extended-state observer",
+              LawKind.PI: "law (7) + integral action (law (7) at gamma + ki)",
+              LawKind.IMP: "law (7) + distributed internal model", LawKind.PYTHON: "user law (python)"}
 
 
 def _law_text(certificate: Certificate) -> str:
@@ -174,9 +201,7 @@ def _where(certificate: Certificate) -> str:
 def verdict_text(certificate: Certificate) -> str:
     """One line: what the verdict rests on, or what fails; the continuous conditions as information."""
     c, sd = certificate, certificate.sampled
-    bound = c.continuous.theorem4_bound_exact
-    continuous = (f"continuous (paper): gamma {'<' if c.gamma < bound else '>='} {fmt_bound(bound)} (exact bound (10)) "
-                  f"{'in every mode used' if c.gamma < bound else 'in some mode used'} (information)")
+    continuous = continuous_text(c)
     if not c.proven:
         problems = "; ".join(_problem_text(c, p.kind) for p in c.verdict.problems)
         return f"UNPROVEN: {problems} [{_where(c)}]; {continuous}"
@@ -196,6 +221,18 @@ def verdict_text(certificate: Certificate) -> str:
     tail = ", W + K C Hurwitz" if c.observer is not None else ""
     net = network_text(c)
     return f"proven: {basis} [{_where(c)}]{tail}{'; ' + net if net else ''}; {continuous}"
+
+
+def continuous_text(c: Certificate) -> str:
+    """The paper's continuous condition, for the law it is about: law (7)'s (10) at the law's own law (7) gain."""
+    bound, gain = c.continuous.theorem4_bound_exact, c.continuous.law7_gain
+    if gain is None:
+        return (f"continuous (paper): Theorem 4's bound (10) is law (7)'s and says nothing about {_law_text(c)} "
+                "(its continuous loop is not law (7)'s: the sampled certificate alone speaks for it)")
+    what = "gamma" if gain == c.gamma else f"gamma + ki = {gain:g}"
+    where = "" if gain == c.gamma else " (the PI is law (7) at gamma + ki)"
+    return (f"continuous (paper): {what} {'<' if gain < bound else '>='} {fmt_bound(bound)} (exact bound (10)) "
+            f"{'in every mode used' if gain < bound else 'in some mode used'}{where} (information)")
 
 
 def network_text(c: Certificate) -> str:

@@ -34,7 +34,7 @@ from .schema import (
 if TYPE_CHECKING:
     from .schema import AxisReference, Scenario
 
-__all__ = ["settle", "safe_name"]
+__all__ = ["settle", "safe_name", "default_imp_poles"]
 
 
 def safe_name(stem: str) -> str:
@@ -64,6 +64,7 @@ def settle(s: "Scenario", default_name: str) -> None:
     _check_disturbance(s, n, axes)
     _check_extra(s, axes)
     _check_observer(s)
+    _check_imp(s)
     _check_timing(s, n, len(axes))
 
 
@@ -233,8 +234,58 @@ def _check_observer(s: "Scenario") -> None:
         impaired = [key for key, on in (("network.delay", s.network.delay > 0), ("network.loss", s.network.loss > 0),
                                         ("sensing.position_noise", s.sensing.position_noise > 0)) if on]
         if impaired:
-            fail(impaired[0], "the network and sensing impairments run the compiled laws (dobc, law7, eso, pi); "
+            fail(impaired[0], "the network and sensing impairments run the compiled laws (dobc, law7, eso, pi, imp); "
                               "a 'python' law sees exact, current states: set it to 0 or choose a compiled law")
+
+
+def default_imp_poles(W: np.ndarray) -> np.ndarray:
+    """``controller.imp_poles`` by default: ``-(2 j - 1) omega / m``, ``j = 1..m``, ``omega`` the fastest frequency of ``W`` (or 1).
+
+    For the paper's ``W`` (``omega = 2``): -1, -3 (docs/robustness.md gives the reasons and the measured margins).
+    """
+    m = W.shape[0]
+    omega = float(np.max(np.abs(np.linalg.eigvals(W).imag))) if m else 0.0
+    omega = omega if omega > 0 else 1.0
+    return -omega * (2.0 * np.arange(1, m + 1) - 1.0) / m
+
+
+def _check_imp(s: "Scenario") -> None:
+    """``controller.imp_poles``: settled to the poles the internal model's injection is placed at (law 'imp')."""
+    c, obs = s.controller, s.observer
+    assert obs.W is not None and obs.C is not None  # settled by _check_observer
+    W, C, m = obs.W, obs.C, obs.W.shape[0]
+    key = "controller.imp_poles"
+    if c.imp_poles is None:
+        poles = default_imp_poles(W).astype(complex)
+    else:
+        raw = c.imp_poles
+        if raw.ndim == 2 and raw.shape[1] != 2:
+            fail(key, f"expected {m} numbers or [re, im] pairs, got shape {raw.shape}")
+        poles = c.requested_imp_poles()
+        assert poles is not None
+        if poles.shape != (m,):
+            fail(key, f"expected {m} poles to match the observer's W ({m}x{m}), got {poles.shape[0]}")
+        if len(set(np.round(poles, 12))) != m:
+            fail(key, "expected distinct poles (C has one output)")
+        if not np.allclose(np.sort_complex(poles), np.sort_complex(poles.conj())):
+            fail(key, "expected poles closed under complex conjugation")
+        if not np.all(poles.real < 0):
+            fail(key, f"expected poles in the open left half plane, got {_poles_text(poles)}")
+    if c.law == LawKind.IMP:
+        from ..model import analysis  # scipy: only when a check needs it
+
+        if not analysis.is_observable(W, C):
+            fail(key, "(W, C) of the observer's model is not observable: the internal model's poles cannot be placed")
+        if np.any(np.abs(np.linalg.eigvals(W)) < 1e-9):
+            fail("controller.law", "'imp': the observer's W has an eigenvalue at 0, a constant mode law (7)'s integrator v "
+                                   "already carries (two integrators of the same consensus term: no asymptotic "
+                                   "stability); use 'pi' or 'law7' for a constant wind")
+    settled = np.stack([poles.real, poles.imag], axis=1) if np.any(poles.imag) else poles.real
+    _settle(s, "controller", c.model_copy(update={"imp_poles": _readonly(np.array(settled, dtype=float))}))
+
+
+def _poles_text(poles: np.ndarray) -> str:
+    return "[" + ", ".join(f"{p.real:g}" if p.imag == 0 else f"{p.real:g}{p.imag:+g}j" for p in poles) + "]"
 
 
 def _check_extra(s: "Scenario", axes: tuple[str, ...]) -> None:

@@ -493,6 +493,13 @@ class Topology(_Table):
         return tuple(f"g{i + 1}" for i in range(self.n_modes))
 
 
+if TYPE_CHECKING:
+    _IMP_POLES: TypeAlias = np.ndarray | None
+else:
+    _IMP_POLES = NumericArray(1, 2, description="m poles of W + G C (the internal model's injection): numbers or "
+                                                "[re, im] pairs, within +-1e6")
+
+
 OBJECT_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$"
 
 
@@ -504,11 +511,16 @@ class Controller(_Table):
         LawKind, LawKind.DOBC,
         "'dobc' (default: law (26) with observer (21); observer.enabled = false makes it law (7)), 'law7' (no "
         "observer), 'eso' (law (7) minus a linear extended-state observer's estimate, bandwidth eso_bandwidth, no W), "
-        "'pi' (law (7) plus ki times the integral of the consensus term) or 'python' (a user's Controller, "
-        "controller.object: runs user code; docs/robustness.md)")
+        "'pi' (law (7) plus ki times the integral of the consensus term: law (7) at gamma + ki), 'imp' (law (7) "
+        "plus a distributed internal model of the observer's W driven by the consensus term, poles imp_poles) or "
+        "'python' (a user's Controller, controller.object: runs user code; docs/robustness.md)")
     eso_bandwidth: Gain = Field(default=10.0, description="law 'eso': observer bandwidth [rad/s] in (0, 1e6] (both "
                                 "poles of the extended-state observer at -eso_bandwidth)")
     ki: Gain = Field(default=1.0, description="law 'pi': integral gain [1/s^2] in (0, 1e6] on the consensus term")
+    imp_poles: _IMP_POLES = Field(default=None, description="law 'imp': the m poles of W + G C that place the "
+                                  "internal model's injection G (W, C the observer's model), distinct, in the open left "
+                                  "half plane; default -(2 j - 1) omega / m for j = 1..m, omega the fastest frequency "
+                                  "of W (1 rad/s if none): -1, -3 for the paper's W (settled to the poles used)")
     object: str | None = Field(default=None, pattern=OBJECT_PATTERN, max_length=400,
                                description="law 'python': 'module:factory', a factory called as factory(loops, "
                                            "references) that returns a Controller (imports and runs user code)")
@@ -520,6 +532,13 @@ class Controller(_Table):
         "what law (26) holds over each interval: 'hold' its value at the sample (plain ZOH), "
         "or 'model' (default): its interval mean predicted from the controller's own models of u0 and W "
         "(docs/theory.md; within 1.05x of continuous time at h = 10 ms, against 1.5x for 'hold')")
+
+    def requested_imp_poles(self) -> np.ndarray | None:
+        """``imp_poles`` as complex numbers (None before they are settled)."""
+        if self.imp_poles is None:
+            return None
+        raw = np.asarray(self.imp_poles)
+        return raw[:, 0] + 1j * raw[:, 1] if raw.ndim == 2 else raw.astype(complex)
 
     @field_validator("control_period")
     @classmethod
