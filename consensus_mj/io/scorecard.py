@@ -47,7 +47,7 @@ from .outputs import write_text
 from .sweepdir import SweepOutcome, run_sweep
 
 __all__ = ["COLUMNS", "ScorecardRow", "ScorecardOutcome", "run_scorecard", "summarize", "format_csv", "markdown_table",
-           "write_heatmap", "junit_xml", "default_scorecard_dir", "SCORECARD_CSV", "SCORECARD_PNG"]
+           "write_heatmap", "junit_xml", "default_scorecard_dir", "SCORECARD_CSV", "SCORECARD_PNG", "LAW_LABELS", "law_label"]
 
 COLUMNS = ("law", "disturbance", "runs", "rms_after_transient_p50", "rms_after_transient_p95", "max_abs_p95",
            "settling_time_p50", "control_energy_p50", "proven")
@@ -58,6 +58,14 @@ SCORECARD_PNG = "scorecard.png"
 # structure over the workers too). The paper case's 256 runs on 2 workers: 1 min 7 s at 96, 1 min 11 s at 128,
 # 1 min 16 s at 64 (smaller packed models cost more per run).
 SCORECARD_AGENTS_PER_BATCH = 96
+# How a law is named in the Markdown table and the heat map (scorecard.csv keeps the controller.law value): the PI
+# compiles to exactly law (7) with its integral gain raised to gamma + ki (model/law.py), and says so.
+LAW_LABELS = {LawKind.PI: "pi (law (7) at gamma + ki)"}
+
+
+def law_label(law: LawKind) -> str:
+    """The law's name in the table and the heat map (:data:`LAW_LABELS`, else its ``controller.law`` value)."""
+    return LAW_LABELS.get(law, law.value)
 
 
 @dataclass(frozen=True)
@@ -230,7 +238,7 @@ def markdown_table(rows: Sequence[ScorecardRow]) -> str:
         if r.rms_after_transient_p50 is not None and r.rms_after_transient_p50 == best.get(r.disturbance):
             rms = f"**{rms}**"
         runs = str(r.runs) + (f" ({r.not_ok} not ok)" if r.not_ok else "")
-        lines.append(f"| {r.law.value} | {r.disturbance} | {runs} | {rms} | {_md(r.rms_after_transient_p95)} | "
+        lines.append(f"| {law_label(r.law)} | {r.disturbance} | {runs} | {rms} | {_md(r.rms_after_transient_p95)} | "
                      f"{_md(r.max_abs_p95)} | {_md(r.settling_time_p50)} | {_md(r.control_energy_p50)} | "
                      f"{'yes' if r.proven else 'no'} |")
     return "\n".join(lines)
@@ -266,7 +274,7 @@ def write_heatmap(path: Path, rows: Sequence[ScorecardRow], *, title: str) -> No
         ax.text(j, i, text, ha="center", va="center", fontsize=9, color="black",
                 bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "alpha": 0.6, "linewidth": 0})
     ax.set_xticks(range(len(names)), names)
-    ax.set_yticks(range(len(laws)), laws)
+    ax.set_yticks(range(len(laws)), [law_label(LawKind(law)) for law in laws])
     ax.set_xlabel("disturbance")
     ax.set_ylabel("law")
     ax.set_title(title, fontsize=10)
