@@ -600,7 +600,10 @@ def continuous_poles(spec, eig: np.ndarray) -> np.ndarray:
         roots = [np.roots(np.polyadd(np.polymul([1.0, 0.0, spec.gamma * z], a), z * np.polymul([1.0, 0.0], p)))
                  for z in lam]
         return np.concatenate(roots)
-    poles = analysis.tracking_poles(lam, law7_gain(spec))
+    gain = law7_gain(spec)
+    if gain is None:  # a user's law: no continuous form is known
+        return np.full(1, np.nan, dtype=complex)
+    poles = analysis.tracking_poles(lam, gain)
     if spec.kind == LawKind.DOBC:
         poles = np.concatenate([poles, analysis.observer_poles(spec.W, spec.C, spec.K)])
     elif spec.kind == LawKind.ESO:

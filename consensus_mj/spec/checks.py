@@ -261,8 +261,9 @@ def _check_imp(s: "Scenario") -> None:
         raw = c.imp_poles
         if raw.ndim == 2 and raw.shape[1] != 2:
             fail(key, f"expected {m} numbers or [re, im] pairs, got shape {raw.shape}")
-        poles = c.requested_imp_poles()
-        assert poles is not None
+        requested = c.requested_imp_poles()
+        assert requested is not None
+        poles = requested
         if poles.shape != (m,):
             fail(key, f"expected {m} poles to match the observer's W ({m}x{m}), got {poles.shape[0]}")
         if len(set(np.round(poles, 12))) != m:
