@@ -178,3 +178,11 @@ def test_a_python_law_without_its_map_is_not_covered_and_an_import_failure_is_on
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.object: cannot import 'no_such_module' (ModuleNotFoundError" in err
     sys.modules.pop("my_laws", None)
+
+
+def test_the_laws_of_a_scorecard_table_are_read_from_their_strings(tmp_path):
+    """``[scorecard] laws = ["dobc", "imp"]`` in a file (the items are enum strings, as controller.law)."""
+    path = _write(tmp_path, {**SMALL, "scorecard": {"laws": ["dobc", "imp"]}})
+    assert load_scenario(path).scorecard.laws == (LawKind.DOBC, LawKind.IMP)
+    assert load_scenario(_write(tmp_path, SMALL, "plain.toml")).scorecard.laws == (
+        LawKind.DOBC, LawKind.IMP, LawKind.ESO, LawKind.PI, LawKind.LAW7)

@@ -862,9 +862,9 @@ class Scorecard(_Table):
     """``[scorecard]``: what ``consensus-mj scorecard`` runs (each law against each named disturbance, the same seeds)."""
 
     model_config = ConfigDict(title="scorecard")
-    laws: tuple[LawKind, ...] = Field(default=(LawKind.DOBC, LawKind.IMP, LawKind.ESO, LawKind.PI, LawKind.LAW7),
-                                      min_length=1, max_length=8, strict=False, description="laws, as controller.law "
-                                      "(default dobc, imp, eso, pi, law7; --laws overrides)")
+    laws: tuple[Annotated[LawKind, Field(strict=False)], ...] = Field(  # the items' strings too (strict is per value)
+        default=(LawKind.DOBC, LawKind.IMP, LawKind.ESO, LawKind.PI, LawKind.LAW7), min_length=1, max_length=8,
+        description="laws, as controller.law (default dobc, imp, eso, pi, law7; --laws overrides)")
     disturbances: tuple[str, ...] | None = Field(default=None, min_length=1, max_length=32,
                                                  description="variant names (default: every variant, derived ones "
                                                              "first; --disturbances overrides)")
