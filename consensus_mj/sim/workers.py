@@ -16,22 +16,31 @@ another version there would be imported instead). The server is therefore
 started with ``PYTHONSAFEPATH`` (no working directory) and ``PYTHONPATH`` set
 to the driver's ``sys.path``, and each worker checks that its package is the
 driver's (:func:`check_package`).
+
+No worker imports the driver's main module: the server adopts its name
+before it forks one (:mod:`consensus_mj.sim.workermain`), so a study script
+without an ``if __name__ == "__main__":`` guard, or one read from stdin,
+sweeps with several workers like any other caller.
 """
 
 from __future__ import annotations
 
 import errno
+import json
 import multiprocessing
 import os
 import select
 import sys
 import threading
 import time
+from multiprocessing import spawn
 from multiprocessing.context import BaseContext
 
-__all__ = ["PRELOAD", "worker_context", "start_worker_server", "package_file", "check_package", "exit_with"]
+from .workermain import ENV as DRIVER_MAIN_ENV
 
-PRELOAD = ("consensus_mj.sim.sweep", "consensus_mj.plants.mujoco", "consensus_mj.control.compiled")
+__all__ = ["PRELOAD", "worker_context", "start_worker_server", "driver_main", "package_file", "check_package", "exit_with"]
+
+PRELOAD = ("consensus_mj.sim.workermain", "consensus_mj.sim.sweep", "consensus_mj.plants.mujoco", "consensus_mj.control.compiled")
 
 
 def worker_context() -> BaseContext:
@@ -51,10 +60,11 @@ def start_worker_server() -> None:
     from multiprocessing import forkserver
 
     quiet_tracker()
-    names = ("PYTHONSAFEPATH", "PYTHONPATH")
+    names = ("PYTHONSAFEPATH", "PYTHONPATH", DRIVER_MAIN_ENV)
     saved = {name: os.environ.get(name) for name in names}
     os.environ["PYTHONSAFEPATH"] = "1"
     os.environ["PYTHONPATH"] = os.pathsep.join(os.path.abspath(entry or os.curdir) for entry in sys.path)
+    os.environ[DRIVER_MAIN_ENV] = json.dumps(driver_main())
     try:
         forkserver.ensure_running()  # spawns the server (if not running) with this environment, and returns
     finally:
@@ -63,6 +73,16 @@ def start_worker_server() -> None:
                 os.environ.pop(name, None)
             else:
                 os.environ[name] = value
+
+
+def driver_main() -> dict[str, str | None]:
+    """The main module a worker would import first, as multiprocessing names it: ``{"path": ..., "name": ...}``.
+
+    The forkserver adopts it (:mod:`consensus_mj.sim.workermain`), so that no
+    worker runs the driver's script again (or fails on ``<stdin>``).
+    """
+    data = spawn.get_preparation_data("consensus-mj-sweep")
+    return {"path": data.get("init_main_from_path"), "name": data.get("init_main_from_name")}
 
 
 # A sweep killed by SIGKILL cannot release its pool's semaphores: multiprocessing's resource tracker frees them
