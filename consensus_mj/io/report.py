@@ -13,9 +13,10 @@ import numpy as np
 from ..core.enums import Omitted
 from ..model.certificate import Certificate, GainBound, NetworkFacts
 from ..sim.proof import LAW_NAMES, fmt_bound, verdict_text
+from ..sim.events import Event
 from ..sim.results import RunResult, to_json
 
-__all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number"]
+__all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number", "event_line"]
 
 
 def table(header: list[str], rows: list[list[str]], *, align: str) -> str:
@@ -206,6 +207,11 @@ def _arrays_first(value: Any) -> Any:
     return value
 
 
+def event_line(event: Event) -> str:
+    """An event as one line: its time first (a text that names its own time keeps it)."""
+    return event.text if " at t = " in event.text else f"t = {event.t:.2f} s: {event.text}"
+
+
 def summary_text(result: RunResult) -> str:
     """The table ``run`` prints for one run."""
     m = result.metrics
@@ -218,6 +224,7 @@ def summary_text(result: RunResult) -> str:
         [f"rms |d - dhat| after {w:g} s [m/s]", fmt_number(dist.rms_estimation_error_after_transient),
          *[fmt_number(dist.per_axis_rms_estimation_error[a]) for a in m.axes]],
         [f"settling time ({tr.settling_tolerance:g} m) [s]", fmt_number(tr.settling_time, ".2f"), *["" for _ in m.axes]],
+        ["rms |x - x0| after settling [m]", fmt_number(tr.rms_after_settling), *["" for _ in m.axes]],
     ]
     law = LAW_NAMES[m.law]
     lines = [f"{m.scenario}: plant {m.plant.value}, {law}, seed {m.seed}, {m.agents} agents, status {m.status.value}"]
@@ -227,5 +234,5 @@ def summary_text(result: RunResult) -> str:
     lines.append(f"  {steps}, wall {m.wall_time_s:.2f} s ({rtf}x real time)")
     for event in result.events:
         if event.kind.value in ("diverged", "interrupted", "error", "warning"):
-            lines.append(f"  {event.text} at t = {event.t:.2f} s")
+            lines.append(f"  {event_line(event)}")
     return "\n".join(lines)

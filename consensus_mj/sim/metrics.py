@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ..core.enums import EventKind
+from .events import Event
 from .results import AxisTracking, DisturbanceMetrics, TrackingMetrics
 
-__all__ = ["MetricsAccumulator", "tracking_metrics"]
+__all__ = ["MetricsAccumulator", "tracking_metrics", "settling_warning"]
 
 
 class MetricsAccumulator:
@@ -41,6 +45,9 @@ class MetricsAccumulator:
         self.first_t: float | None = None
         # The time after each team's last sample outside its band (nan: none yet; inf: the last sample seen was outside).
         self.settled_from = np.full(B, np.nan)
+        # Sum of |x_i - x0|^2 (over agents and axes) and samples since each team's last sample outside its band.
+        self.sq_settled = np.zeros(B)
+        self.settled_count = np.zeros(B, dtype=np.int64)
         self.final = np.full(shape, np.nan)
 
     def update(self, t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, d: np.ndarray, d_hat: np.ndarray,
@@ -70,8 +77,26 @@ class MetricsAccumulator:
             self.settled_from[b] = float(t[last + 1]) if last + 1 < len(t) else np.inf
         pending = np.isinf(self.settled_from) & ~outside.any(axis=0)  # outside at the end of the previous block only
         self.settled_from[pending] = float(t[0])
+        self._add_settled(np.einsum("tbna,tbna->tb", error, error), outside)
         self.final = np.abs(error[-1])
         self.count += len(t)
+
+    def _add_settled(self, sq: np.ndarray, outside: np.ndarray) -> None:
+        """Keep the sums after each team's last sample outside its band: ``sq, outside (T, B)`` of one block."""
+        T = len(sq)
+        last = np.where(outside.any(axis=0), T - 1 - np.argmax(outside[::-1], axis=0), -1)  # (B,) -1: none outside
+        after = np.arange(T)[:, None] > last[None, :]  # (T, B)
+        restart = last >= 0
+        self.sq_settled[restart] = 0.0
+        self.settled_count[restart] = 0
+        self.sq_settled += np.where(after, sq, 0.0).sum(axis=0)
+        self.settled_count += after.sum(axis=0)
+
+    def rms_after_settling(self, b: int = 0) -> float | None:
+        """Team ``b``'s rms ``|x_i - x0|`` from its settling time to the end [m] (None: never settled)."""
+        if self.settling_time(b) is None or self.settled_count[b] == 0:
+            return None
+        return float(np.sqrt(self.sq_settled[b] / (self.settled_count[b] * self.sq_error[b].size)))
 
     def _rms(self, sq: np.ndarray, b: int) -> float | None:
         if self.window_count[b] == 0:
@@ -110,6 +135,7 @@ class MetricsAccumulator:
                                          max_abs_final=float(np.max(final[:, a])) if final is not None else None)
                       for a, axis in enumerate(self.axes)},
             per_agent_rms_after_transient=per_agent,
+            rms_after_settling=self.rms_after_settling(b),
         )
         est, dist = self.sq_estimate[b], self.sq_disturbance[b]
         disturbance = DisturbanceMetrics(
@@ -127,3 +153,17 @@ def tracking_metrics(*, t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, d: np.n
     acc = MetricsAccumulator((1, n, A), transient=transient, tolerance=tolerance, axes=axes)
     acc.update(t, x[:, None], x_ref[:, None], d[:, None], d_hat[:, None])
     return acc.result(0)
+
+
+def settling_warning(tracking: TrackingMetrics, transient: float) -> Event | None:
+    """A ``warning`` event when a run settles after its evaluation window starts (its rms then holds the transient's tail)."""
+    settled = tracking.settling_time
+    if settled is None or settled <= transient + 1e-9 or tracking.rms_after_transient is None:
+        return None
+    after = tracking.rms_after_settling
+    text = (f"warning: settled ({tracking.settling_tolerance:g} m band) at {settled:.2f} s, after the evaluation window "
+            f"starts at {transient:g} s: the rms after the transient ({tracking.rms_after_transient:.4g} m) holds the "
+            f"transient's tail; after settling it is {'-' if after is None else format(after, '.4g')} m "
+            f"(transient = {math.ceil(settled):g} in the scenario, or --set transient={math.ceil(settled):g}, starts the "
+            "window after it)")
+    return Event(settled, EventKind.WARNING, text)

@@ -34,7 +34,7 @@ from ..spec.schema import Scenario
 from ..spec.setup import Setup, realize
 from .events import Event
 from .loop import Schedule, run_loop
-from .metrics import MetricsAccumulator
+from .metrics import MetricsAccumulator, settling_warning
 from .proof import compile_loop, gate, law_kind, prove, verdict_text
 from .results import (CompareMetrics, LimitHits, LimitSaturation, LinkCounts, NetworkMetrics, RunMetrics, RunResult,
                       SaturationMetrics, dobc_improvement)
@@ -388,8 +388,9 @@ def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int
     h = s.controller.control_period
     t = out.index * h
     saturation, warnings = saturation_metrics(out, b, h=h, agents=s.agents)
-    events = sorted(_start_events(p) + list(out.events) + warnings, key=lambda e: e.t)
     tracking, disturbance = out.metrics.result(b)
+    late = settling_warning(tracking, float(s.transient))
+    events = sorted(_start_events(p) + list(out.events) + warnings + ([late] if late else []), key=lambda e: e.t)
     simulated = float(t[-1]) if len(t) else 0.0
     wall = out.wall_time_s / size
     ideal = p.plant == PlantKind.IDEAL

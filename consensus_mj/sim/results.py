@@ -64,7 +64,9 @@ class TrackingMetrics:
     """``|x_i - x0|`` over the evaluation window (``tracking`` in ``metrics.json``) [m, s].
 
     ``settling_time`` is the first time after which every ``|x_i - x0|``
-    stays below ``settling_tolerance`` (None: never).
+    stays below ``settling_tolerance`` (None: never); ``rms_after_settling``
+    is the rms from then to the end (None: never settled), pooled like
+    ``rms_after_transient``.
     """
 
     rms_after_transient: float | None
@@ -74,6 +76,7 @@ class TrackingMetrics:
     settling_tolerance: float
     per_axis: dict[str, AxisTracking]
     per_agent_rms_after_transient: list[float | None]
+    rms_after_settling: float | None = None
 
 
 @dataclass(frozen=True)
