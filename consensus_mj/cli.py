@@ -50,6 +50,7 @@ def _simulation_flags(parser: argparse.ArgumentParser, *, default_out: str) -> N
     parser.add_argument("--out", type=Path, help=f"output directory (default {default_out})")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--duration", type=float, help="override the duration [s] (the evaluation window keeps its fraction)")
+    _set_flag(parser)
     parser.add_argument("--force", action="store_true", help="replace an existing output directory as a whole")
     parser.add_argument("--allow-unproven", action="store_true", help="run a law the gate refuses (recorded as an event)")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.rrd")
@@ -57,6 +58,11 @@ def _simulation_flags(parser: argparse.ArgumentParser, *, default_out: str) -> N
                         help=f"also stream the recording to a running rerun viewer (default {DEFAULT_VIEWER})")
     _render_flags(parser)
     parser.add_argument("--render", action="store_true", help="also render the MuJoCo camera offscreen to video.mp4 (needs EGL and PyAV)")
+
+
+def _set_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="set a key path of the file format (repeatable; one value each: sweep takes several)")
 
 
 def _render_flags(parser: argparse.ArgumentParser) -> None:
@@ -86,6 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument("--seed", type=int, help="override the scenario's seed (generated graphs)")
     ana.add_argument("--plant", help="override the scenario's plant.kind")
     ana.add_argument("--no-dobc", action="store_true", help="the certificate of law (7) without the observer")
+    _set_flag(ana)
     ana.add_argument("--network", action="store_true",
                      help="also scan the delay margin and the critical loss rate over their whole ranges (seconds to a minute)")
     chk = sub.add_parser("check", parents=[common], help="run scenarios against their [regression] bounds")

@@ -33,6 +33,16 @@ def _say(args, text: str) -> None:
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - the interpreter's own final flush must not fail again
 
 
+def _output(args, text: str) -> None:
+    """Print a command's product (analyze's report, the schema): -q silences chatter, not the output asked for."""
+    quiet = args.quiet
+    args.quiet = False
+    try:
+        _say(args, text)
+    finally:
+        args.quiet = quiet
+
+
 def _failed_stdout() -> int:
     """Exit 1 with one line when stdout failed (a command whose work is its output), else 0."""
     from .cli import _error
@@ -93,7 +103,7 @@ def simulate(args, signals, argv: list[str]) -> int:
     options = OutputOptions(record=not args.no_record, connect=args.connect, render=render)
     request = RunRequest(scenario=args.scenario, compare=comparing, dobc=not getattr(args, "no_dobc", False),
                          plant=args.plant, seed=args.seed, duration=args.duration, allow_unproven=args.allow_unproven,
-                         out=args.out, force=args.force, options=options, argv=argv, labels=FLAGS)
+                         out=args.out, force=args.force, options=options, argv=argv, labels=FLAGS, sets=tuple(args.set))
     bars: list = []
 
     def progress(total: int):
@@ -135,6 +145,8 @@ def analyze(args, signals, argv: list[str]) -> int:
     from .cli import FLAGS
     from .io.report import analyze_text, certificate_json
     from .sim.pipeline import prepare
+    from .spec.points import set_values
+    from .spec.scenario import load_scenario
 
     import threading
 
@@ -146,18 +158,19 @@ def analyze(args, signals, argv: list[str]) -> int:
         note.start()  # a line on stderr when the certificate takes more than a second
     try:
         with signals.interruptible():
-            prepared = prepare(args.scenario, seed=args.seed, plant=args.plant, dobc=not args.no_dobc,
+            scenario, _ = set_values(load_scenario(args.scenario), args.set, command="analyze")
+            prepared = prepare(scenario, seed=args.seed, plant=args.plant, dobc=not args.no_dobc,
                                allow_unproven=True, full_proof=True, network_scan=args.network, labels=FLAGS)
     finally:
         note.cancel()
-    _say(args, json.dumps(certificate_json(prepared.certificate), indent=2) if args.json else analyze_text(prepared.certificate))
+    _output(args, json.dumps(certificate_json(prepared.certificate), indent=2) if args.json else analyze_text(prepared.certificate))
     return _failed_stdout()
 
 
 def schema(args, signals, argv: list[str]) -> int:
     from .spec.schema import scenario_json_schema
 
-    _say(args, json.dumps(scenario_json_schema(), indent=2))
+    _output(args, json.dumps(scenario_json_schema(), indent=2))
     return _failed_stdout()
 
 
@@ -300,10 +313,16 @@ def _sweep_line(outcome) -> str:
     outside = outcome.summary.get("rows_outside_plan", 0)
     if outside:
         made += f" ({outside} row(s) of points not in this plan stay in runs.csv)"
+    from .io.sweepout import window_line
+
+    unproven = outcome.summary["overall"].get("unproven", 0)
+    if unproven:
+        made += f"; {unproven} unproven (--allow-unproven), not in the statistics"
     if not rms.get("count"):
-        return f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; no run ended ok, so no rms statistics"
-    return (f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; rms after transient over the {rms['count']} ok "
-            f"run(s): p50 {rms['p50']:.4g}, p95 {rms['p95']:.4g}, max {rms['max']:.4g} m")
+        return f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; no proven run ended ok, so no rms statistics"
+    return (f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; rms after the window's start over the "
+            f"{rms['count']} ok run(s): p50 {rms['p50']:.4g}, p95 {rms['p95']:.4g}, max {rms['max']:.4g} m\n"
+            + window_line(outcome.summary["window"], runs=rms["count"]))
 
 
 def sweep(args, signals, argv: list[str]) -> int:
@@ -472,6 +491,9 @@ def add_scorecard_parser(sub, common) -> None:
                                            "mismatch, turbulence, gust and the [scorecard.variants])")
     sc.add_argument("--seeds", help="seeds: 1-16, 1,5,9 or 3 (default the scenario's [scorecard] seeds, 1-16)")
     sc.add_argument("--plant", help="override every run's plant.kind")
+    sc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="set a key path of the file format in every cell (repeatable; one value each), "
+                         "e.g. --set transient=40 for a later evaluation window")
     _add_executor_arguments(sc)
     sc.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-scorecard/)")
     sc.add_argument("--resume", action="store_true", help="keep the rows of DIR/runs.csv and run only the missing runs")
@@ -487,13 +509,14 @@ def scorecard(args, signals, argv: list[str]) -> int:
     from .io.outputs import check_output_path, make_directories, write_text
     from .io.scorecard import junit_xml, markdown_table, run_scorecard
     from .io.signals import signal_exit
+    from .spec.points import set_values
     from .spec.scenario import load_scenario
     from .spec.scorecard import scorecard_plan
 
     with signals.interruptible():
         if args.junit is not None:
             check_output_path(args.junit, what="JUnit report")
-        scenario = load_scenario(args.scenario)
+        scenario, _ = set_values(load_scenario(args.scenario), args.set, command="scorecard")
         plan = scorecard_plan(scenario, laws=args.laws, disturbances=args.disturbances, seeds=args.seeds, plant=args.plant)
     bar = _bar(args, len(plan), str(scenario.name), unit="run")
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..core.enums import Omitted
 from ..model.certificate import Certificate, GainBound, NetworkFacts
+from ..model.netcert import DELAY_SCAN_STEPS
 from ..sim.proof import LAW_NAMES, fmt_bound, verdict_text
 from ..sim.events import Event
 from ..sim.results import RunResult, to_json
@@ -136,11 +137,22 @@ def _delay_margin(n: NetworkFacts) -> str:
     top, margin = n.delay_scan_limit_steps, n.delay_margin_steps
     if top is not None and margin >= top:
         text = f"at least {margin} (every delay 0-{margin} stable"
-        text += f", the scan's limit)" if n.delay_scanned else f"; consensus-mj analyze --network scans further)"
+        text += f", the scan's limit: {_scan_limit(n)})" if n.delay_scanned else f"; consensus-mj analyze --network scans further)"
     else:
         text = f"{margin} (first unstable delay {margin + 1}, scanned to {top})"
     pockets = ", ".join(f"{a}-{b}" for a, b in n.stable_delays_beyond_margin)
     return text + (f"; stable again beyond it: {pockets}" if pockets else "")
+
+
+def _scan_limit(n: NetworkFacts) -> str:
+    """What stops the delay scan, and what extends it."""
+    if n.delay_scan_limit_steps is not None and n.lossless_delay_limit_steps is not None \
+            and n.delay_scan_limit_steps >= DELAY_SCAN_STEPS:
+        return f"{DELAY_SCAN_STEPS} steps, the most it scans"
+    if n.mean_square and n.size_limit_rows is not None:
+        return (f"beyond {n.delay_scan_limit_steps} steps the second moment with loss exceeds {n.size_limit_rows} rows; "
+                f"with loss 0 the scan reaches {n.lossless_delay_limit_steps} steps")
+    return f"beyond it the delayed loop exceeds {n.size_limit_rows} rows; fewer agents scan further"
 
 
 def _loss_margin(n: NetworkFacts) -> str:

@@ -20,6 +20,7 @@ from ..core.errors import BadInput, MissingEnvironment
 from ..sim.pipeline import Prepared, apply_overrides, compare, execute, make_plant, prepare_setup
 from ..sim.results import CompareMetrics, RunResult
 from ..sim.proof import law_kind
+from ..spec.points import set_values
 from ..spec.scenario import load_scenario
 from ..spec.schema import Scenario
 from ..spec.setup import realize
@@ -48,6 +49,7 @@ class RunRequest:
     options: OutputOptions = OutputOptions()
     argv: list[str] | None = None
     labels: dict[str, str] = field(default_factory=dict)  # the flag or keyword of each override, for messages
+    sets: tuple[str, ...] = ()  # --set KEY=VALUE, applied before the other overrides
 
 
 @dataclass
@@ -110,6 +112,7 @@ def run_to_directory(request: RunRequest, signals: SignalGuard, *, say: Callable
     with signals.interruptible():
         started = time.perf_counter()
         scenario = request.scenario if isinstance(request.scenario, Scenario) else load_scenario(request.scenario)
+        scenario, _ = set_values(scenario, request.sets, command="compare" if request.compare else "run")
         scenario = apply_overrides(scenario, plant=request.plant, seed=request.seed, duration=request.duration,
                                    labels=request.labels)
         target = request.out or default_target(scenario, comparing=request.compare)
@@ -140,6 +143,8 @@ def _simulate_and_write(request: RunRequest, signals: SignalGuard, rundir: RunDi
                                                               ("duration", request.duration)) if v is not None}
     if not request.compare and not request.dobc:
         overrides["dobc"] = False
+    if request.sets:
+        overrides["set"] = list(request.sets)
     say(f"{scenario.name}: simulating {scenario.duration:g} s of {scenario.agents} agents on the "
         f"{scenario.plant.kind.value} plant -> {rundir.target}/")
     steps = scenario.n_control_steps() + 1

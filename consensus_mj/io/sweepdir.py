@@ -49,7 +49,7 @@ from .markdown import SweepRank
 from .outputs import make_directories, write_bytes, write_json, write_text
 from .provenance import provenance
 from .rundir import lock_directory
-from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary
+from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary, window_summary
 
 __all__ = ["SweepRefused", "SweepOutcome", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
            "RUNS_CSV", "SUMMARY_JSON"]
@@ -428,6 +428,7 @@ def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict
     """Write ``summary.json`` (``runs.csv`` is complete: it was written after each batch); the outcome."""
     rows = progress.ordered()
     data = summary(rows, plan.keys, compare=progress.compare)
+    data["window"] = window_summary(rows, window_start(scenario, plan))
     data.update({"scenario": scenario.name, "planned_runs": progress.planned, "complete": len(rows) == progress.planned,
                  "interrupted_by": stopped, "worker_lost": lost, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
                  "plant": info["overrides"].get("plant"), "compare": progress.compare, "provenance": info})
@@ -435,6 +436,13 @@ def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict
     return SweepOutcome(directory=progress.target, keys=plan.keys, rows=rows, planned=progress.planned, resumed=resumed,
                         interrupted_by=stopped, wall_time_s=time.perf_counter() - started, summary=data,
                         worker_lost=lost)
+
+
+def window_start(scenario: Scenario, plan: SweepPlan) -> float | None:
+    """Where every point's evaluation window starts [s] (None: ``transient`` or ``duration`` is swept)."""
+    if any(key in ("transient", "duration") for key in plan.keys):
+        return None
+    return None if scenario.transient is None else float(scenario.transient)
 
 
 # ------------------------------------------------------------ worst point ---

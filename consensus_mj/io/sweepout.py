@@ -1,7 +1,8 @@
 """Sweep files: ``runs.csv`` (typed rows, rewritten atomically) and the statistics of ``summary.json``.
 
 ``runs.csv`` has the columns :func:`columns`: the swept keys, ``seed``,
-``status``, the metrics (:data:`~consensus_mj.sim.sweep.METRICS`),
+``status``, ``proven`` (``yes``, or ``no`` for a point run with
+``--allow-unproven``), the metrics (:data:`~consensus_mj.sim.sweep.METRICS`),
 ``dobc_improvement`` with ``--compare``, ``wall_time_share_s``. Metrics are written
 with :data:`METRIC_DIGITS` significant digits, wall times with
 :data:`WALL_DIGITS`; an undefined value is an empty cell. :func:`as_written`
@@ -27,7 +28,8 @@ from ..sim.sweep import METRICS, SweepRow
 from .outputs import write_text
 
 __all__ = ["STATS", "METRIC_DIGITS", "WALL_DIGITS", "RESULT_STATUSES", "columns", "metric_columns", "as_written",
-           "format_runs_csv", "format_runs_row", "runs_csv_header", "write_runs_csv", "read_runs_csv", "read_sweep_rows", "summary"]
+           "format_runs_csv", "format_runs_row", "runs_csv_header", "write_runs_csv", "read_runs_csv", "read_sweep_rows", "summary",
+           "window_summary", "window_line"]
 
 STATS = ("mean", "std", "min", "p50", "p95", "max")
 METRIC_DIGITS = 12  # significant digits of a metric in runs.csv
@@ -42,8 +44,12 @@ def metric_columns(compare: bool) -> list[str]:
 
 
 def columns(keys: Sequence[str], compare: bool) -> list[str]:
-    """The header of ``runs.csv``: swept keys, ``seed``, ``status``, metrics, ``wall_time_share_s``."""
-    return [*keys, "seed", "status", *metric_columns(compare), "wall_time_share_s"]
+    """The header of ``runs.csv``: swept keys, ``seed``, ``status``, ``proven``, metrics, ``wall_time_share_s``."""
+    return [*keys, "seed", "status", "proven", *metric_columns(compare), "wall_time_share_s"]
+
+
+# Columns added in 0.4: a runs.csv written before has none of them (its rows read back as proven, without them).
+ADDED_0_4 = ("proven", "rms_after_settling")
 
 
 def _rounded(value: float | None, digits: int) -> float | None:
@@ -61,7 +67,8 @@ def as_written(row: SweepRow) -> SweepRow:
     return replace(row, rms_after_transient=metric("rms_after_transient"),
                    max_abs_after_transient=metric("max_abs_after_transient"), settling_time=metric("settling_time"),
                    rms_estimation_error=metric("rms_estimation_error"), dobc_improvement=metric("dobc_improvement"),
-                   control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
+                   control_energy=metric("control_energy"), rms_after_settling=metric("rms_after_settling"),
+                   wall_time_share_s=0.0 if wall is None else wall)
 
 
 def _cell(value: float | None, digits: int) -> str:
@@ -82,7 +89,7 @@ def runs_csv_header(keys: Sequence[str], *, compare: bool) -> str:
 
 def format_runs_row(row: SweepRow, *, compare: bool) -> str:
     """One row's line of ``runs.csv`` (with its newline)."""
-    cells = [*row.values, str(row.seed), row.status.value]
+    cells = [*row.values, str(row.seed), row.status.value, "yes" if row.proven else "no"]
     cells += [_cell(row.metric(name), METRIC_DIGITS) for name in metric_columns(compare)]
     cells.append(_cell(row.wall_time_share_s, WALL_DIGITS))
     return _csv_line(cells)
@@ -135,9 +142,11 @@ def _number(text: str, *, where: str) -> float | None:
     return value
 
 
-def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str) -> SweepRow:
-    """One line of ``runs.csv`` (already checked to have the header's length) as a row."""
-    by = dict(zip(columns(keys, compare), cells))
+def _parse_row(cells: list[str], header: Sequence[str], keys: Sequence[str], where: str) -> SweepRow:
+    """One line of ``runs.csv`` (already checked to have the ``header``'s length) as a row."""
+    by = dict(zip(header, cells))
+    if "wall_time_s" in by:  # 0.2's name
+        by["wall_time_share_s"] = by.pop("wall_time_s")
     seed = by["seed"]
     if not seed.isdigit() or int(seed) >= 2**63:
         raise BadInput(f"{where}: seed: expected an integer in [0, 2^63), got {seed!r}")
@@ -151,6 +160,9 @@ def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str)
     def metric(name: str) -> float | None:
         return _number(by[name], where=f"{where}: {name}") if name in by else None
 
+    proven = by.get("proven", "yes")
+    if proven not in ("yes", "no"):
+        raise BadInput(f"{where}: proven: expected yes or no, got {proven!r}")
     wall = metric("wall_time_share_s")
     if status is RunStatus.OK and metric("rms_after_transient") is None:
         raise BadInput(f"{where}: rms_after_transient: expected a number for a run that ended ok, got nothing")
@@ -158,12 +170,18 @@ def _parse_row(cells: list[str], keys: Sequence[str], compare: bool, where: str)
                     rms_after_transient=metric("rms_after_transient"),
                     max_abs_after_transient=metric("max_abs_after_transient"), settling_time=metric("settling_time"),
                     rms_estimation_error=metric("rms_estimation_error"), dobc_improvement=metric("dobc_improvement"),
-                    control_energy=metric("control_energy"), wall_time_share_s=0.0 if wall is None else wall)
+                    control_energy=metric("control_energy"), rms_after_settling=metric("rms_after_settling"),
+                    proven=proven == "yes", wall_time_share_s=0.0 if wall is None else wall)
+
+
+def _before_0_4(columns_now: Sequence[str]) -> list[str]:
+    """The same columns as consensus_mj 0.3 wrote them (none of :data:`ADDED_0_4`)."""
+    return [c for c in columns_now if c not in ADDED_0_4]
 
 
 def _before_0_3(columns_now: Sequence[str]) -> list[str]:
     """The same columns as consensus_mj 0.2 wrote them (``wall_time_s``, renamed ``wall_time_share_s`` in 0.3)."""
-    return ["wall_time_s" if c == "wall_time_share_s" else c for c in columns_now]
+    return ["wall_time_s" if c == "wall_time_share_s" else c for c in _before_0_4(columns_now)]
 
 
 def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[SweepRow]:
@@ -183,14 +201,14 @@ def read_sweep_rows(path: Path, keys: Sequence[str], *, compare: bool) -> list[S
             for number, cells in enumerate(csv.reader(handle), start=1):
                 if header is None:
                     header = cells
-                    if header != expected and header != _before_0_3(expected):
+                    if header not in (expected, _before_0_4(expected), _before_0_3(expected)):
                         raise BadInput(f"{path}: its columns {header} are not this sweep's {expected} "
                                        "(same --set keys and --compare?)")
                     continue
                 where = f"{path}:{number}"
-                if len(cells) != len(expected):
-                    raise BadInput(f"{where}: expected {len(expected)} cells, got {len(cells)}")
-                row = _parse_row(cells, keys, compare, where)
+                if len(cells) != len(header):
+                    raise BadInput(f"{where}: expected {len(header)} cells, got {len(cells)}")
+                row = _parse_row(cells, header, keys, where)
                 if row.key in seen:
                     raise BadInput(f"{where}: the point {', '.join(row.values + (f'seed {row.seed}',))} is there twice")
                 seen.add(row.key)
@@ -214,21 +232,25 @@ def _stats(values: list[float]) -> dict[str, Any]:
 
 def _block(rows: Sequence[SweepRow], metrics: Sequence[str]) -> dict[str, Any]:
     ok = [r for r in rows if r.status == RunStatus.OK]
+    proven = [r for r in ok if r.proven]
     return {
         "runs": len(rows),
         "failed": len(rows) - len(ok),
-        "metrics": {m: _stats([v for v in (r.metric(m) for r in ok) if v is not None]) for m in metrics},
+        "unproven": sum(not r.proven for r in rows),
+        "metrics": {m: _stats([v for v in (r.metric(m) for r in proven) if v is not None]) for m in metrics},
     }
 
 
 def summary(rows: Sequence[SweepRow], keys: Sequence[str], *, compare: bool) -> dict[str, Any]:
-    """``count, mean, std, min, p50, p95, max`` per metric over the ``ok`` runs, overall and per value of each key.
+    """``count, mean, std, min, p50, p95, max`` per metric over the proven ``ok`` runs, overall and per value of each key.
+
+    Runs of unproven points (``--allow-unproven``) are counted (``unproven``), never pooled with the proven ones.
 
     Returns
     -------
     dict
         ``{"overall": block, "by": {key: {value text: block}}}``, a block being
-        ``{"runs", "failed", "metrics": {metric: stats}}``.
+        ``{"runs", "failed", "unproven", "metrics": {metric: stats}}``.
     """
     metrics = metric_columns(compare)
     out: dict[str, Any] = {"overall": _block(rows, metrics), "by": {}}
@@ -236,3 +258,40 @@ def summary(rows: Sequence[SweepRow], keys: Sequence[str], *, compare: bool) -> 
         levels = list(dict.fromkeys(r.values[i] for r in rows))
         out["by"][key] = {level: _block([r for r in rows if r.values[i] == level], metrics) for level in levels}
     return out
+
+
+def window_summary(rows: Sequence[SweepRow], start: float | None) -> dict[str, Any]:
+    """The evaluation window against the settling times of the proven ``ok`` runs (``window`` in ``summary.json``).
+
+    Parameters
+    ----------
+    start : float or None
+        Where every run's window starts [s]; None when it differs between points (``transient`` or
+        ``duration`` swept).
+
+    Returns
+    -------
+    dict
+        ``start_s``, ``slowest_settling_s`` (None: no run settled), ``settled_after_start`` (runs whose rms
+        after the transient holds the end of their transient; None without one ``start``), ``never_settled``.
+    """
+    runs = [r for r in rows if r.status == RunStatus.OK and r.proven]
+    settled = [r.settling_time for r in runs if r.settling_time is not None]
+    slowest = max(settled) if settled else None
+    after = None if start is None else sum(1 for v in settled if v > start + 1e-9)
+    return {"start_s": start, "slowest_settling_s": slowest, "settled_after_start": after,
+            "never_settled": len(runs) - len(settled)}
+
+
+def window_line(window: dict[str, Any], *, runs: int, flag: str = "--set transient=") -> str:
+    """One line: which window the statistics used, and whether every run had settled when it starts."""
+    start, slowest, after = window["start_s"], window["slowest_settling_s"], window["settled_after_start"]
+    never = f"; {window['never_settled']} never settled" if window["never_settled"] else ""
+    if start is None:
+        return f"  window: each point's own transient (swept){never}"
+    if slowest is None:
+        return f"  window from {start:g} s; no run settled{never}"
+    if not after:
+        return f"  window from {start:g} s, after every run settled (slowest at {slowest:.2f} s){never}"
+    return (f"  window from {start:g} s: {after} of {runs} run(s) settle after it (slowest at {slowest:.2f} s), their rms "
+            f"holds the end of their transient; {flag}{math.ceil(slowest):g} starts it after every run settled{never}")

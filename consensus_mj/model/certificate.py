@@ -167,6 +167,12 @@ class NetworkFacts:
         The delays were scanned to the size and step limits (``analyze --network``),
         not only up to the scenario's (a run's gate): a margin equal to the scan
         limit is then the most the scan can say.
+    delay_limit_steps, lossless_delay_limit_steps : int or None
+        The largest delay the certificates can cover at the scenario's loss, and with loss 0: the smaller of
+        :data:`~consensus_mj.model.netcert.DELAY_SCAN_STEPS` and the delay at which the lifted loop reaches its
+        size limit (``size_limit_rows``).
+    size_rows, size_limit_rows : int or None
+        Rows of the lifted loop at the scenario's delay (the second moment's with loss) and their limit.
     """
 
     delay_steps: int
@@ -182,6 +188,10 @@ class NetworkFacts:
     critical_loss_omitted: Omitted | None
     stable_loss_pockets: tuple[tuple[float, float], ...]
     delay_scanned: bool = False
+    delay_limit_steps: int | None = None
+    lossless_delay_limit_steps: int | None = None
+    size_rows: int | None = None
+    size_limit_rows: int | None = None
 
     @property
     def delay_covered(self) -> bool:

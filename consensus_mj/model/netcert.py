@@ -422,6 +422,15 @@ def _delay_limit(loop: CompiledLoop, lossy: bool) -> int:
     return min(DELAY_SCAN_STEPS, (DELAY_MAX_DIM - n * dr) // n)
 
 
+def _size_facts(loop: CompiledLoop) -> dict:
+    """What limits the network certificates of ``loop``: the largest delays they reach, its rows and their limit."""
+    lossy = loop.network.loss > 0
+    rows = (mean_square_dim(loop, loop.network.delay) if lossy
+            else loop.n_agents * (agent_blocks(loop.closed, reduced=True).dim + loop.network.delay))
+    return dict(delay_limit_steps=max(_delay_limit(loop, lossy), -1), lossless_delay_limit_steps=_delay_limit(loop, False),
+                size_rows=int(rows), size_limit_rows=MEAN_SQUARE_MAX_DIM if lossy else DELAY_MAX_DIM)
+
+
 def _rates_at_delays(loop: CompiledLoop, delays: np.ndarray) -> np.ndarray:
     loss = loop.network.loss
     if loss == 0.0:
@@ -524,7 +533,8 @@ def network_facts(loop: CompiledLoop, *, scan: bool, full: bool, window: tuple[i
     net = loop.network
     skipped = Omitted.NOT_SCANNED if full else Omitted.NOT_NEEDED
     delay, loss = _delay_facts(loop, scan, skipped), _loss_facts(loop, scan, skipped)
-    facts = NetworkFacts(delay_steps=net.delay, loss_rate=net.loss, mean_square=net.loss > 0, **delay, **loss)
+    facts = NetworkFacts(delay_steps=net.delay, loss_rate=net.loss, mean_square=net.loss > 0, **delay, **loss,
+                         **_size_facts(loop))
     problems = []
     lossy_uncertified = net.loss > 0 and facts.critical_loss_rate is None and facts.critical_loss_omitted == Omitted.SIZE_LIMIT
     if (net.delay > 0 or net.loss > 0) and (facts.delay_margin_steps is None or lossy_uncertified):

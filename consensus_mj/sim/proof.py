@@ -17,7 +17,7 @@ import numpy as np
 from ..core.enums import Coverage, LawKind, PlantKind, Robot, ScheduleKind
 from ..core.errors import BadInput
 from ..core.memo import IdentityMemo
-from ..model.certificate import Basis, Certificate, GainBound, ProblemKind
+from ..model.certificate import Basis, Certificate, GainBound, NetworkFacts, ProblemKind
 from ..model.certify import certify
 from ..model.closedloop import CompiledLoop, PlantModel
 from ..model.law import LawSpec
@@ -27,7 +27,7 @@ from ..spec.setup import Setup
 from .eigenstore import ensure_eigenvalues
 from .userlaw import load_user_law
 
-__all__ = ["LAW_NAMES", "LAW_TITLES", "Unproven", "law_kind", "law_spec", "plant_model", "impairments", "compile_loop",
+__all__ = ["network_limit_text", "LAW_NAMES", "LAW_TITLES", "Unproven", "law_kind", "law_spec", "plant_model", "impairments", "compile_loop",
            "evaluation_window", "prove", "gate", "verdict_text", "refusal_text", "fmt_bound", "network_text"]
 
 
@@ -244,13 +244,27 @@ def _network_problem(c: Certificate, kind: ProblemKind) -> str:
     assert n is not None  # network problems come with the network facts
     if kind == ProblemKind.NETWORK_NOT_CERTIFIED:
         return (f"the loop with its network (delay {n.delay_steps}, loss {n.loss_rate:.12g}) is above the size limit of the "
-                "network certificates (docs/network.md)")
+                f"network certificates{network_limit_text(n)} (docs/network.md)")
     if kind == ProblemKind.DELAY:
         pockets = "".join(f"; stable again for {a}-{b}" for a, b in n.stable_delays_beyond_margin[:3])
         return (f"delay {n.delay_steps} step(s) is beyond the delay margin {n.delay_margin_steps} "
                 f"(the loop is unstable at {n.delay_margin_steps + 1}{pockets})" if n.delay_margin_steps is not None else "")
     return (f"loss {n.loss_rate:.12g} is not below the critical loss rate {fmt_bound(n.critical_loss_rate)} "
             f"(at delay {n.delay_steps}: the loop is not mean-square stable there)")
+
+
+def network_limit_text(n: NetworkFacts) -> str:
+    """``: ...`` naming the limit the network certificates hit and what lifts it ("" when the sizes are unknown)."""
+    if n.size_rows is None or n.size_limit_rows is None or n.delay_limit_steps is None:
+        return ""
+    what = "its second moment (loss)" if n.mean_square else "the delayed loop"
+    text = f": {what} has {n.size_rows} rows (agents x (state + delay)), the limit is {n.size_limit_rows}"
+    if n.delay_limit_steps >= 0:
+        text += f"; at this loss the certificates reach delays up to {n.delay_limit_steps} step(s)"
+    if n.mean_square and n.lossless_delay_limit_steps is not None:
+        text += (f"; loss 0 lifts the limit to {n.lossless_delay_limit_steps} step(s) (the delay certificate "
+                 "needs no second moment)")
+    return text
 
 
 def refusal_text(certificate: Certificate, scenario: Scenario) -> str:

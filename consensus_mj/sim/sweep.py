@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ..control.compiled import DENSE_MAX_AGENTS
-from ..core.enums import LawKind, PlantKind, RunStatus
+from ..core.enums import EventKind, LawKind, PlantKind, RunStatus
 from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment, WorkerLost
 from ..spec.points import SweepPlan, SweepPoint, point_scenario, value_text
 from ..spec.scenario import ScenarioError
@@ -67,7 +67,8 @@ __all__ = [
     "InlineExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "run_batches", "PRELOAD",
 ]
 
-METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error", "control_energy")
+METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error", "control_energy",
+           "rms_after_settling")
 AGENTS_PER_BATCH = 512  # a packed run costs least per agent-step around 128-256 teams of 4 (benchmarks/README.md)
 MIN_AGENTS_PER_BATCH = 128  # smaller packed models cost more per run (per-step Python; 64 agents: +40 %)
 MIN_ROUNDS = 2  # with several workers, batches of at least two rounds: a worker that falls behind takes fewer
@@ -103,6 +104,10 @@ class SweepRow:
         model are stepped together, so no run has a wall time of its own.
     control_energy : float or None
         ``control_energy`` of ``metrics.json``: the mean over the evaluation window and the agents of ``|u_i|^2`` [m^2/s^2].
+    rms_after_settling : float or None
+        ``tracking.rms_after_settling`` [m]: from the run's own settling time to its end (None: never settled).
+    proven : bool
+        The gate certified the point's law (False: run with ``allow_unproven``; kept out of the statistics).
     """
 
     values: tuple[str, ...]
@@ -115,6 +120,8 @@ class SweepRow:
     dobc_improvement: float | None = None
     wall_time_share_s: float = 0.0
     control_energy: float | None = None
+    rms_after_settling: float | None = None
+    proven: bool = True
 
     @property
     def key(self) -> RowKey:
@@ -140,7 +147,9 @@ def _row(key: RowKey, main: RunMetrics, open_loop: RunMetrics | None) -> SweepRo
                     max_abs_after_transient=main.tracking.max_abs_after_transient,
                     settling_time=main.tracking.settling_time,
                     rms_estimation_error=main.disturbance.rms_estimation_error_after_transient,
-                    dobc_improvement=improvement, wall_time_share_s=wall, control_energy=main.control_energy)
+                    dobc_improvement=improvement, wall_time_share_s=wall, control_energy=main.control_energy,
+                    rms_after_settling=main.tracking.rms_after_settling,
+                    proven=not any(event.kind == EventKind.UNPROVEN for event in main.events))
 
 
 # ---------------------------------------------------------------- points ---

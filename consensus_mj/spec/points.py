@@ -26,7 +26,7 @@ from .scenario import ScenarioError
 from .schema import KEY_PATTERN, Scenario, one_line
 
 __all__ = ["SweptKey", "SweepPoint", "SweepPlan", "point_scenario", "parse_seeds", "parse_set", "parse_value", "plan_points",
-           "plan_of_table", "value_text", "MAX_POINTS", "SET_FLAG"]
+           "plan_of_table", "value_text", "MAX_POINTS", "SET_FLAG", "set_values"]
 
 MAX_POINTS = 1_000_000
 SET_FLAG = "--set"  # how a swept value is named in messages when it was typed on the command line
@@ -142,6 +142,29 @@ def parse_set(text: str) -> SweptKey:
     if not values.strip() or any(v == "" for v in parsed):
         raise ScenarioError(one_line(f"--set {text}: expected at least one value and no empty values"))
     return SweptKey(key, tuple(parsed), tuple(texts))
+
+
+def set_values(scenario: Scenario, sets: Sequence[str], *, command: str = "run") -> tuple[Scenario, dict[str, Any]]:
+    """``scenario`` with each ``--set KEY=VALUE`` applied (one value per key), validated like a file; and the values set.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the ``--set`` argument: malformed, several values, a key given twice, or a bad value.
+    """
+    values: dict[str, Any] = {}
+    labels: dict[str, str] = {}
+    for text in sets:
+        swept = parse_set(text)
+        if len(swept.values) != 1:
+            raise ScenarioError(one_line(f"--set {text}: {command} takes one value per key (consensus-mj sweep "
+                                         "runs several)"))
+        if swept.key in values:
+            raise ScenarioError(one_line(f"--set {text}: {swept.key} is set twice"))
+        values[swept.key], labels[swept.key] = swept.values[0], f"{SET_FLAG} {text}"
+    if not values:
+        return scenario, {}
+    return scenario.with_values(values, labels=labels), values
 
 
 @dataclass(frozen=True)
