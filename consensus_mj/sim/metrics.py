@@ -161,9 +161,9 @@ def settling_warning(tracking: TrackingMetrics, transient: float) -> Event | Non
     if settled is None or settled <= transient + 1e-9 or tracking.rms_after_transient is None:
         return None
     after = tracking.rms_after_settling
-    text = (f"warning: settled ({tracking.settling_tolerance:g} m band) at {settled:.2f} s, after the evaluation window "
-            f"starts at {transient:g} s: the rms after the transient ({tracking.rms_after_transient:.4g} m) holds the "
-            f"transient's tail; after settling it is {'-' if after is None else format(after, '.4g')} m "
-            f"(transient = {math.ceil(settled):g} in the scenario, or --set transient={math.ceil(settled):g}, starts the "
-            "window after it)")
+    window = math.ceil(settled)
+    text = (f"warning: settles ({tracking.settling_tolerance:g} m band) at {settled:.2f} s, after the evaluation window "
+            f"opens at {transient:g} s: its rms after {transient:g} s ({tracking.rms_after_transient:.4g} m) holds the end "
+            f"of the transient, after settling {'-' if after is None else format(after, '.4g')} m "
+            f"(transient = {window:g}, or --set transient={window:g}, opens the window after it)")
     return Event(settled, EventKind.WARNING, text)
