@@ -13,7 +13,7 @@ import colorsys
 import numpy as np
 
 __all__ = ["agent_colors", "LEADER_COLOR", "PLOTTED_AGENTS", "TEAM_RMS_COLOR", "TEAM_MAX_COLOR", "PERCENTILE_COLORS",
-           "BAND_COLOR", "SWITCH_COLOR", "WIND_COLOR", "LIMIT_COLOR", "FLOOR_COLOR"]
+           "BAND_COLOR", "WINDOW_COLOR", "AXIS_COLORS", "SWITCH_COLOR", "WIND_COLOR", "LIMIT_COLOR", "FLOOR_COLOR"]
 
 # Recordings and figures draw per-agent lines for the first agents only.
 PLOTTED_AGENTS = 10
@@ -28,10 +28,14 @@ _AGENTS = np.array(
     dtype=np.uint8,
 )
 LEADER_COLOR = np.array([190, 190, 190], dtype=np.uint8)  # silver: the virtual leader x0 (no agent is grey)
-TEAM_RMS_COLOR = np.array([250, 250, 250], dtype=np.uint8)  # white
+# Dim grey: readable on the viewer's dark and light themes (white vanished on the light one), and no agent's hue.
+TEAM_RMS_COLOR = np.array([120, 120, 120], dtype=np.uint8)
 TEAM_MAX_COLOR = np.array([255, 110, 255], dtype=np.uint8)  # light magenta
 PERCENTILE_COLORS = np.array([[100, 200, 255], [255, 200, 60], [255, 90, 90]], dtype=np.uint8)  # p50, p95, max
-BAND_COLOR = np.array([110, 220, 110], dtype=np.uint8)  # settling band and the evaluation window's start
+BAND_COLOR = np.array([110, 220, 110], dtype=np.uint8)  # the settling band
+WINDOW_COLOR = np.array([0, 150, 160], dtype=np.uint8)  # the evaluation window's start (dark teal: not the band's green)
+# Per-axis team lines where no agent is drawn (x, y, z): none is the floor's orange or a marker's colour.
+AXIS_COLORS = np.array([[60, 140, 230], [215, 50, 140], [130, 130, 20]], dtype=np.uint8)
 SWITCH_COLOR = np.array([150, 130, 230], dtype=np.uint8)  # topology switches
 WIND_COLOR = np.array([90, 200, 255], dtype=np.uint8)
 LIMIT_COLOR = np.array([255, 70, 70], dtype=np.uint8)  # an actuator's limit

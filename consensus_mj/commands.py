@@ -542,6 +542,11 @@ def scorecard(args, signals, argv: list[str]) -> int:
                f"runs in {sweep_outcome.directory / 'runs.csv'} (finish with --resume)")
         return 1
     _say(args, markdown_table(outcome.rows))
+    if sweep_outcome is not None and "window" in sweep_outcome.summary:
+        from .io.sweepout import window_line
+
+        ran = sweep_outcome.summary["overall"]["metrics"]["rms_after_transient"].get("count", 0)
+        _say(args, window_line(sweep_outcome.summary["window"], runs=ran).strip())
     _say(args, f"wrote {outcome.directory / 'scorecard.csv'}" + (f", {outcome.figure}" if outcome.figure else ""))
     if outcome.figure_note:
         _error(f"heat map not written: {outcome.figure_note}")

@@ -144,7 +144,10 @@ def test_summary_holds_results_and_verdict_and_conditions_hold_the_bounds(record
     assert "14.57" in conditions and "2.218" in conditions and "sampled-data" in conditions
     assert "mujoco point-mass servo kv=200" in conditions and "physics step 0.002 s" in conditions
     # Quantities the gate did not compute say why, by their own reason.
-    assert f"n/a ({Omitted.NOT_NEEDED.value})" in conditions and "size limits" not in conditions
+    # Figures the gate did not compute: one line says where they come from, each one says n/a (analyze).
+    assert f"n/a ({Omitted.NOT_NEEDED.value})" not in conditions and "n/a (analyze)" in conditions
+    assert conditions.count("`consensus-mj analyze paper-case2-dobc` computes every one") == 1
+    assert "size limits" not in conditions
     assert "docs/theory.md, section 3, erratum 3" in conditions and "NOTES.md" not in conditions + summary
     assert len(summary.splitlines()) <= 22  # fits the default pane (checked by eye in the viewer)
 

@@ -535,16 +535,34 @@ def test_cli_a_dask_worker_killed_mid_sweep_costs_time_not_rows(tmp_path):
     assert sorted(int(r["seed"]) for r in rows) == list(range(1, 33)) and all(r["status"] == "ok" for r in rows)
 
 
-def test_a_sweep_of_version_0_2_resumes_and_its_column_takes_its_new_name(tmp_path):
-    """0.2 named the time column wall_time_s: its directories still resume (and plot) with 0.3."""
+def _as_older(csv_path, *, rename: bool) -> None:
+    """Rewrite runs.csv as 0.3 wrote it (no proven, no rms_after_settling), and with ``rename`` as 0.2 (wall_time_s)."""
+    import csv as _csv
+
+    with open(csv_path, newline="") as handle:
+        table = list(_csv.reader(handle))
+    keep = [i for i, name in enumerate(table[0]) if name not in ("proven", "rms_after_settling")]
+    rows = [[line[i] for i in keep] for line in table]
+    if rename:
+        rows[0] = ["wall_time_s" if c == "wall_time_share_s" else c for c in rows[0]]
+    csv_path.write_text("".join(",".join(line) + "\n" for line in rows))
+
+
+@pytest.mark.parametrize("version", ["0.2", "0.3"])
+def test_a_sweep_of_an_older_version_resumes_and_takes_the_new_columns(tmp_path, version):
+    """0.2 named the time column wall_time_s, 0.3 had no proven and rms_after_settling: both resume (and plot)."""
+    from dataclasses import replace
+
     scenario = load_scenario(short(tmp_path, duration=2.0))
     out = tmp_path / "old"
     first = run_sweep(scenario, plan_points("1-2"), out=out, workers=1)
     csv_path = out / "runs.csv"
-    lines = csv_path.read_text().splitlines(keepends=True)
-    assert lines[0].rstrip("\n").endswith(",wall_time_share_s")
-    csv_path.write_text(lines[0].replace("wall_time_share_s", "wall_time_s") + "".join(lines[1:]))
+    _as_older(csv_path, rename=version == "0.2")
     resumed = run_sweep(scenario, plan_points("1-3"), out=out, workers=1, resume=True)
     assert resumed.resumed == 2 and resumed.complete
-    assert without_wall(resumed.rows[:2]) == without_wall(first.rows)
-    assert csv_path.read_text().splitlines()[0].endswith(",wall_time_share_s")
+    old_rows = [replace(row, rms_after_settling=None) for row in first.rows]  # an older file did not keep it
+    assert without_wall(resumed.rows[:2]) == without_wall(old_rows)
+    fresh = run_sweep(scenario, plan_points("3"), out=tmp_path / "fresh", workers=1)
+    assert without_wall(resumed.rows[2:]) == without_wall(fresh.rows)  # the new row has every column
+    header = csv_path.read_text().splitlines()[0]
+    assert header.endswith(",rms_after_settling,wall_time_share_s") and ",status,proven," in header

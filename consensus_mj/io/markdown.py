@@ -22,10 +22,11 @@ from ..model.certify import TRANSIENT_WARNING_RATIO
 from ..sim.proof import LAW_TITLES, fmt_bound, network_text, verdict_text
 from ..sim.results import RunMetrics, RunResult, rms_ratio
 from ..spec.schema import Scenario
+from .recording_network import network_account
 from .scene import GraphFacts
 
 __all__ = ["LAW_NAMES", "summary_markdown", "conditions_markdown", "verdict_summary", "quantity", "SHOWN_MODES",
-           "SweepRank", "compare_markdown", "graph_markdown", "saturation_line"]
+           "SweepRank", "compare_markdown", "graph_markdown", "saturation_line", "estimates_disturbance"]
 
 LAW_NAMES = LAW_TITLES  # one naming of the laws, shared with the verdict text
 # Modes listed in the Conditions table (consensus-mj analyze lists them all).
@@ -153,6 +154,14 @@ def _sweep_lines(rank: SweepRank) -> list[str]:
     return lines + [f"- why: {line}" for line in rank.why]
 
 
+def estimates_disturbance(result: RunResult) -> bool:
+    """The run's law estimates the disturbance (``d_hat``): the DOBC's observer, the ESO, or a user's law that sets it."""
+    law = result.metrics.law
+    if law in (LawKind.DOBC, LawKind.ESO):
+        return True
+    return law == LawKind.PYTHON and bool(np.any(result.d_hat))
+
+
 def saturation_line(result: RunResult) -> str | None:
     """One line on the actuators: at a limit (how long) or never, when the plant has limits."""
     saturation = result.metrics.saturation
@@ -177,10 +186,12 @@ def _results_table(result: RunResult) -> list[str]:
     return [
         "| result | value |",
         "| --- | --- |",
-        f"| rms x - x0 after {m.transient_s:g} s | {quantity(tr.rms_after_transient, unit='m', missing=window)} |",
+        f"| rms x - x0 after {m.transient_s:g} s (per coordinate, over agents and axes) | "
+        f"{quantity(tr.rms_after_transient, unit='m', missing=window)} |",
         f"| max x - x0 at the end | {quantity(tr.max_abs_final, unit='m', missing='no samples')} |",
         f"| settling time ({tr.settling_tolerance:g} m) | "
         f"{quantity(tr.settling_time, spec='.2f', unit='s', missing='not settled within the run')} |",
+        f"| rms x - x0 after settling | {quantity(tr.rms_after_settling, unit='m', missing='not settled')} |",
         f"| rms d - d_hat after {m.transient_s:g} s | "
         f"{quantity(dist.rms_estimation_error_after_transient, unit='m/s', missing=window)} |",
     ]
@@ -217,6 +228,7 @@ def summary_markdown(scenario: Scenario, result: RunResult, certificate: Certifi
         *_results_table(result), "",
         f"**Verdict:** {verdict_summary(certificate)}{_coverage_note(certificate)} (details: Conditions)", "",
         *([actuators, ""] if actuators else []),
+        *([f"**Network:** {network_account(m.network).removeprefix('network: ')}", ""] if m.network is not None else []),
         *[f"- {note}" for note in notes],
     ]
     return "\n".join(lines)
@@ -335,8 +347,11 @@ def _observer_section(scenario: Scenario, c: Certificate) -> list[str]:
     lines = [f"**Disturbance and observer ({THEORY}, section 1)**",
              f"- W = {_matrix(d.W)}, C = {_matrix(d.C)}" + ("" if d.enabled else " (disturbance off: d = 0)")]
     o = c.observer
+    if o is None and c.law == LawKind.ESO:
+        return lines + [f"- extended-state observer: both poles at -{scenario.controller.eso_bandwidth:g} rad/s "
+                        "(controller.eso_bandwidth); its estimate d_hat is drawn against d (Disturbance, Estimation error)"]
     if o is None:
-        return lines + ["- no observer: law (7), d_hat = 0"]
+        return lines + [f"- no disturbance estimate: {LAW_NAMES[c.law]}, d_hat = 0"]
     placed = f" (placed at the requested poles {_complex(o.requested_poles)})" if o.requested_poles is not None else ""
     return lines + [
         f"- K = {_matrix(o.K)}{placed}; (W, C) {'observable' if o.observable else '**not observable**'}",
@@ -380,12 +395,23 @@ def conditions_markdown(scenario: Scenario, result: RunResult, certificate: Cert
     Parameters as :func:`summary_markdown`; a quantity the certificate did not compute gives its
     :class:`~consensus_mj.core.enums.Omitted` reason.
     """
+    head = [f"### {title}: gains and conditions", "", f"**Verdict:** {verdict_text(certificate)}"]
     sections = [
-        [f"### {title}: gains and conditions", "", f"**Verdict:** {verdict_text(certificate)}"],
         _loop_section(scenario, result, certificate),
         _continuous_section(certificate),
         _observer_section(scenario, certificate),
         _switching_section(certificate),
         _modes_table(certificate),
     ]
-    return "\n\n".join("\n".join(lines) for lines in sections) + "\n"
+    body = "\n\n".join("\n".join(lines) for lines in sections) + "\n"
+    absent = f"n/a ({Omitted.NOT_NEEDED.value})"
+    if absent in body:  # one line says where they come from, instead of the reason at every one
+        head += ["", f"Figures marked n/a ({NOT_NEEDED_MARK}) are not needed by the gate, so the run does not spend time "
+                 f"on them: `consensus-mj analyze {certificate.scenario}` computes every one (gamma bounds, common "
+                 "Lyapunov function, dwell time, growth rates) and prints them beside the sampled ones."]
+        body = body.replace(absent, f"n/a ({NOT_NEEDED_MARK})")
+    return "\n".join(head) + "\n\n" + body
+
+
+# What an absent figure the gate did not need says in the Conditions pane (the note above them says where it comes from).
+NOT_NEEDED_MARK = "analyze"

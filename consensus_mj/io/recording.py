@@ -61,7 +61,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..colors import (BAND_COLOR, FLOOR_COLOR, LEADER_COLOR, LIMIT_COLOR, PERCENTILE_COLORS, PLOTTED_AGENTS, SWITCH_COLOR,
+from ..colors import (AXIS_COLORS, BAND_COLOR, WINDOW_COLOR, FLOOR_COLOR, LEADER_COLOR, LIMIT_COLOR, PERCENTILE_COLORS, PLOTTED_AGENTS, SWITCH_COLOR,
                       TEAM_MAX_COLOR, TEAM_RMS_COLOR, WIND_COLOR, agent_colors)
 from ..core.enums import EventKind, LawKind, PlantKind, Robot
 from ..core.errors import BadInput, WriteFault
@@ -70,8 +70,10 @@ from ..plants.drive import WHEEL_SPEED_LIMIT, wheel_speed_targets
 from ..sim.pipeline import Prepared
 from ..sim.results import RunResult, rms_ratio
 from ..spec.setup import Setup
-from .markdown import (LAW_NAMES, SweepRank, compare_markdown, conditions_markdown, graph_markdown, summary_markdown)
+from .markdown import (LAW_NAMES, SweepRank, compare_markdown, conditions_markdown, estimates_disturbance, graph_markdown,
+                       summary_markdown)
 from .outputs import write_bytes
+from .recording_network import WORST_LINKS, loss_series
 from .runread import StoredRun, load_run_dir
 from .scene import (CAMERA_FOV_Y, GRAPH_MAX_DRAWN, dashes, follow_camera, graph_facts, graph_layout, look_rotation,
                     mode_edges, vertical_markers)
@@ -685,7 +687,7 @@ def _markers(log: _Logger, name: str, setup: Setup, result: RunResult, low: floa
     """Vertical lines from ``low`` to ``high``: the evaluation window's start and the topology switches."""
     window = result.metrics.transient_s
     switches = result.t[_mode_changes(result)[1:]]
-    for entity, times, color, label in (("window", [window] if window <= result.t[-1] else [], BAND_COLOR,
+    for entity, times, color, label in (("window", [window] if window <= result.t[-1] else [], WINDOW_COLOR,
                                          f"evaluation window from {window:g} s"),
                                         ("switches", switches, SWITCH_COLOR, "topology switch")):
         if len(times) == 0:
@@ -732,7 +734,7 @@ def _axis_plots(log: _Logger, setup: Setup, result: RunResult, a: int, axis: str
     log.series(f"plots/leader_velocity/{axis}", np.column_stack([v0, result.v[:, shown, a]]),
                colors=[leader] + agent_rgba, labels=[f"v0 leader ({axis})"] + [f"{k} v ({axis})" for k in names],
                widths=[5.0] + thin)
-    if result.metrics.dobc:
+    if estimates_disturbance(result):
         _observer_axis_plots(log, setup, result, a, axis)
 
 
@@ -785,14 +787,14 @@ def _team_plots(log: _Logger, setup: Setup, result: RunResult) -> None:
     log.series("plots/error_norms_log10", _log10(np.column_stack(stats)), colors=[_rgba(c) for c in palette],
                labels=[f"log10 {k} |x_i - x0|" for k in keys], widths=[2.5] + [1.5] * (len(keys) - 1))
     _constant(log, "plots/error_norms_log10/band", float(np.log10(tol)), color=BAND_COLOR, label=f"settling band {tol:g} m")
-    if result.metrics.dobc:
+    if estimates_disturbance(result):
         _estimation_log(log, setup, result)
 
 
 def _estimation_log(log: _Logger, setup: Setup, result: RunResult) -> None:
     """log10 of the team rms of d - d_hat per axis, with the modelled floor where the plant has one."""
     s = setup.scenario
-    axis_colors = [[120, 200, 255, 255], [255, 150, 90, 255], [160, 230, 120, 255]]
+    axis_colors = [_rgba(c) for c in AXIS_COLORS]
     estimation = result.d - result.d_hat
     values = _log10(np.sqrt(np.mean(estimation**2, axis=1)))
     log.series("plots/estimation_error_log10", values, colors=axis_colors[: s.n_axes],
@@ -873,8 +875,8 @@ def _decay_note(setup: Setup, result: RunResult) -> str:
     window = m.tracking.rms_after_transient
     text = (f"log10 views: the team rms |x - x0| goes from {start:.3g} m at t = 0 to {window:.3g} m rms after "
             f"{m.transient_s:g} s" if window is not None else "log10 views: no samples in the evaluation window")
-    if not m.dobc:
-        return text + "; no observer (d_hat = 0)"
+    if not estimates_disturbance(result):
+        return text + f"; {LAW_NAMES[m.law]} estimates no disturbance (d_hat = 0)"
     rms = m.disturbance.rms_estimation_error_after_transient
     if rms is None:
         return text
@@ -914,10 +916,6 @@ def _check_law(run: RecordedRun) -> None:
                          f"of {run.certificate.law.value}")
 
 
-# Links drawn in the network plots (the team's totals are always drawn).
-PLOTTED_LINKS = 16
-
-
 def has_impairments(setup: Setup) -> bool:
     """The scenario's network or sensing is not perfect (the recording then has the network plots)."""
     s = setup.scenario
@@ -925,7 +923,9 @@ def has_impairments(setup: Setup) -> bool:
 
 
 def _network_plots(log: _Logger, setup: Setup, result: RunResult) -> None:
-    """``plots/network/lost``, ``plots/network/delayed`` (cumulative per link) and ``plots/measured/<axis>`` (measured - true).
+    """``plots/network/loss_rate`` (the team's and the worst links', running) and ``plots/measured/<axis>`` (measured - true).
+
+    Every message is late by exactly ``network.delay`` periods: the summary says so, no view draws a straight line.
 
     From the run's own impairment streams (the same draws as the controller's, replayed:
     :meth:`~consensus_mj.control.network.ImpairmentStreams.replay`).
@@ -940,18 +940,15 @@ def _network_plots(log: _Logger, setup: Setup, result: RunResult) -> None:
     streams = ImpairmentStreams(setup.impairment_seed, n=s.agents, axes=s.n_axes, links=links.n_all, loss=s.network.loss,
                                 noise=s.sensing.position_noise)
     noise, lost = streams.replay(int(index[-1]) + 1, agents=shown)
-    labels = links.labels()
-    drawn = list(range(min(len(labels), PLOTTED_LINKS)))
-    colors = agent_colors(max(len(drawn), 1))
     cumulative = np.cumsum(lost, axis=0)[index] if lost is not None else np.zeros((len(index), links.n_all))
     sent = (index + 1)[:, None] * np.ones((1, links.n_all))
-    delayed = sent - cumulative if s.network.delay > 0 else np.zeros_like(cumulative)
-    for name, counts in (("lost", cumulative), ("delayed", delayed)):
-        log.series(f"plots/network/{name}", np.column_stack([counts[:, drawn], counts.sum(axis=1)]),
-                   colors=[_rgba(colors[i]) for i in range(len(drawn))] + [_rgba([230, 230, 230])],
-                   labels=[f"{labels[i]} {name}" for i in drawn]
-                   + [f"all {links.n_all} links {name}" + (f" ({len(drawn)} drawn)" if len(drawn) < links.n_all else "")],
-                   widths=[1.5] * len(drawn) + [2.5])
+    series = loss_series(cumulative, sent, links.labels())
+    colors = agent_colors(max(len(series.links), 1))
+    log.series("plots/network/loss_rate", series.values,
+               colors=[_rgba(TEAM_RMS_COLOR)] + [_rgba(colors[j]) for j in range(len(series.links))],
+               labels=series.labels, widths=[3.0] + [1.5] * len(series.links))
+    _constant(log, "plots/network/loss_rate/configured", s.network.loss, color=LIMIT_COLOR,
+              label=f"network.loss = {s.network.loss:g} (configured)")
     agent_rgb = agent_colors(s.agents)[:shown]
     for a, axis in enumerate(s.axes):
         # The noise itself, at its own scale (0.5 mm on a 5 m path would be invisible beside the position).
@@ -1080,8 +1077,8 @@ def _plot_tabs(root: str, prefix: str, layout: _Layout) -> list[Any]:
             _plot(f"{p}error_norms_log10", f"{prefix}log10 |x_i - x0| over all agents", 4), name=f"{prefix}whole team"))
     if layout.network:
         tabs.append(rrb.Vertical(
-            _plot(f"{p}network/lost", f"{prefix}messages lost per link (cumulative)", PLOTTED_LINKS + 1),
-            _plot(f"{p}network/delayed", f"{prefix}messages delivered late per link (cumulative)", PLOTTED_LINKS + 1),
+            _plot(f"{p}network/loss_rate", f"{prefix}share of messages lost so far: the team and its {WORST_LINKS} most "
+                  "lossy links, the configured rate", WORST_LINKS + 2),
             name=f"{prefix}network"))
         tabs.append(rrb.Vertical(*[_plot(f"{p}measured/{a}", f"{prefix}position measurement error: measured - true ({a}) [m]",
                                          shown) for a in axes], name=f"{prefix}measurement noise"))
@@ -1221,7 +1218,7 @@ def _blueprint_of(prepared: Prepared, recorded: Sequence[RecordedRun], videos: s
     s = prepared.scenario
     title = compare_title({run.name: run.result.metrics.tracking.rms_after_transient for run in recorded})
     return build_blueprint([(run.root, run.name) for run in recorded], s.axes, n_agents=s.agents, videos=videos,
-                           observed={run.root for run in recorded if run.result.metrics.dobc},
+                           observed={run.root for run in recorded if estimates_disturbance(run.result)},
                            wheeled=s.plant.robot == Robot.DIFF_DRIVE, title=title,
                            duration=max(float(run.result.t[-1]) if len(run.result.t) else 0.0 for run in recorded) or None,
                            network=has_impairments(prepared.setup))

@@ -15,6 +15,7 @@ from ..model.certificate import Certificate, GainBound, NetworkFacts
 from ..model.netcert import DELAY_SCAN_STEPS
 from ..sim.proof import LAW_NAMES, fmt_bound, verdict_text
 from ..sim.events import Event
+from .recording_network import network_account
 from ..sim.results import RunResult, to_json
 
 __all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number", "event_line"]
@@ -247,6 +248,8 @@ def summary_text(result: RunResult) -> str:
     steps = f"{m.control_steps} control steps" + (f", {m.physics_steps} physics steps" if m.physics_steps is not None else "")
     rtf = fmt_number(m.real_time_factor, ".0f")
     lines.append(f"  {steps}, wall {m.wall_time_s:.2f} s ({rtf}x real time)")
+    if m.network is not None:
+        lines.append(f"  {network_account(m.network)}")
     for event in result.events:
         if event.kind.value in ("diverged", "interrupted", "error", "warning"):
             lines.append(f"  {event_line(event)}")

@@ -141,7 +141,9 @@ def run_scorecard(scenario: Scenario, plan: ScorecardPlan, *, out: Path | None =
     figure: Path | None = target / SCORECARD_PNG
     note: str | None = None
     try:
-        write_heatmap(target / SCORECARD_PNG, rows, title=f"{scenario.name}: rms tracking error after the transient (p50 over seeds)")
+        window = f"after {scenario.transient:g} s" if scenario.transient is not None else "over the window"
+        write_heatmap(target / SCORECARD_PNG, rows, title=f"{scenario.name}: rms tracking error {window}; colour: p50 over "
+                      f"{len(plan.seeds)} seeds ({plan.describe()['seeds']}), p95 beside it")
     except BadInput as error:  # matplotlib missing (MissingEnvironment is a BadInput)
         figure, note = None, str(error)
     return ScorecardOutcome(rows=rows, sweep=outcome, directory=target, figure=figure, figure_note=note)
@@ -256,13 +258,15 @@ def write_heatmap(path: Path, rows: Sequence[ScorecardRow], *, title: str) -> No
     for r in rows:
         if r.rms_after_transient_p50 is not None and math.isfinite(r.rms_after_transient_p50):
             grid[laws.index(r.law.value), names.index(r.disturbance)] = r.rms_after_transient_p50
-    fig, ax = plt.subplots(figsize=(1.6 * len(names) + 2.5, 0.7 * len(laws) + 1.8))
+    fig, ax = plt.subplots(figsize=(1.7 * len(names) + 2.5, 0.95 * len(laws) + 1.8))
     finite = grid[np.isfinite(grid) & (grid > 0)]
     norm = LogNorm(vmin=float(finite.min()), vmax=float(finite.max())) if finite.size and finite.min() < finite.max() else None
     image = ax.imshow(np.ma.masked_invalid(grid), cmap="viridis_r", norm=norm, aspect="auto")
     for (i, j), value in np.ndenumerate(grid):
         row = next(r for r in rows if r.law.value == laws[i] and r.disturbance == names[j])
-        text = "not run" if row.runs == 0 else _md(value if np.isfinite(value) else None) + ("" if row.proven else "\n(unproven)")
+        text = "not run" if row.runs == 0 else (f"p50 {_md(value if np.isfinite(value) else None)}\n"
+                                               f"p95 {_md(row.rms_after_transient_p95)}\n"
+                                               + ("proven" if row.proven else "UNPROVEN"))
         ax.text(j, i, text, ha="center", va="center", fontsize=9, color="black",
                 bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "alpha": 0.6, "linewidth": 0})
     ax.set_xticks(range(len(names)), names)

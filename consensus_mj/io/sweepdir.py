@@ -503,12 +503,21 @@ def _why(worst: WorstPoint, rows: Sequence[SweepRow]) -> tuple[str, ...]:
     if settle is None:
         lines = [f"it never stays inside the {tol:g} m settling band within the run{median}: its whole evaluation window "
                  f"from {window:g} s is transient"]
+    elif settled is not None and abs(settle - settled[0]) <= 0.02 * settled[0]:
+        lines = [f"it settles at {settle:.3g} s, as the sweep's median run does (p50 {settled[0]:.3g} s): its settling "
+                 "does not set it apart" + (f"; like most runs it settles after the window opens at {window:g} s"
+                                            if settle > window else "")]
     elif settle > window:
         lines = [f"it settles into the {tol:g} m band at {settle:.3g} s{median}, after the evaluation window opens at "
                  f"{window:g} s: the end of its transient counts in its rms"]
     else:
         lines = [f"it settles at {settle:.3g} s{median}, before the window opens at {window:g} s: its steady error "
                  "itself is larger"]
+    after = row.metric("rms_after_settling")
+    spread_after = _percentiles(rows, "rms_after_settling")
+    if after is not None and spread_after is not None:
+        lines.append(f"rms after settling {after:.3g} m against the sweep's p50 {spread_after[0]:.3g} and p95 "
+                     f"{spread_after[1]:.3g} m")
     for metric, unit in (("max_abs_after_transient", "m"), ("rms_estimation_error", "m/s")):
         value, spread = row.metric(metric), _percentiles(rows, metric)
         if value is not None and spread is not None:

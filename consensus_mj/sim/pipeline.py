@@ -334,7 +334,7 @@ def _network_metrics(p: Prepared, counts) -> NetworkMetrics | None:
         return None
     net = p.loop.network
     sent, lost, delayed = int(counts.sent.sum()), int(counts.lost.sum()), int(counts.delayed.sum())
-    links = [LinkCounts(link=label, sent=int(a), lost=int(b), delayed=int(c))
+    links = [LinkCounts(link=label, sent=int(a), lost=int(b), delayed=int(c), realized_loss_rate=int(b) / int(a) if a else None)
              for label, a, b, c in zip(counts.labels, counts.sent, counts.lost, counts.delayed)]
     return NetworkMetrics(delay_steps=net.delay, delay_s=net.delay * p.loop.h, loss_rate=net.loss, position_noise=net.noise,
                           messages_sent=sent, messages_lost=lost, messages_delayed=delayed,

@@ -96,6 +96,7 @@ class LinkCounts:
     sent: int
     lost: int
     delayed: int
+    realized_loss_rate: float | None = None  # lost / sent (None: nothing sent)
 
 
 @dataclass(frozen=True)
