@@ -179,7 +179,7 @@ def test_each_run_of_a_compare_shows_its_own_verdict(compared):
         assert verdicts[other] not in found[f"/{label}/conditions"]
     assert "**Verdict:** proven for law (7), no observer: " in found["/open/summary"]
     assert "**Verdict:** proven for DOBC (26) + observer (21): " in found["/dobc/summary"]
-    assert "no observer: law (7), d_hat = 0" in found["/open/conditions"] and "eig(W + K C)" not in found["/open/conditions"]
+    assert "no disturbance estimate: law (7), no observer, d_hat = 0" in found["/open/conditions"] and "eig(W + K C)" not in found["/open/conditions"]
     assert "eig(W + K C) = -2, -1: Hurwitz" in found["/dobc/conditions"]
     assert found["/open/summary"].startswith("### paper-case2-dobc: law (7), no observer")
     # Each run's transient facts are its own loop's.
@@ -221,7 +221,8 @@ def test_quantities_not_computed_give_their_own_reason():
     c = prepared.certificate
     text = conditions_markdown(prepared.scenario, result, c, "t")
     assert f"worst-case peak gain from the initial position errors n/a ({Omitted.SIZE_LIMIT.value})" in text
-    assert f"n/a ({Omitted.NOT_NEEDED.value})" in text  # the bounds the gate did not need: their own reason
+    # The bounds the gate did not need: each says n/a (analyze), one line says that consensus-mj analyze computes them.
+    assert "n/a (analyze)" in text and "`consensus-mj analyze swarm-100` computes every one" in text
     assert "size limits" not in text
     # A schedule product too large to form, and no dwell-time certificate: not certified, each for its reason.
     unformed = dataclasses.replace(

@@ -246,6 +246,7 @@ SWEEP_METRICS = {
     "rms_after_transient": ("rms |x - x0| after the transient", "m", True, ("max_rms_after_transient", "max_p95_rms_after_transient")),
     "max_abs_after_transient": ("max |x - x0| after the transient", "m", True, ()),
     "settling_time": ("settling time", "s", True, ("max_settling_time",)),
+    "rms_after_settling": ("rms |x - x0| after settling", "m", True, ()),
     "rms_estimation_error": ("rms d - d_hat after the transient", "m/s", True, ("max_disturbance_rms",)),
     "dobc_improvement": ("DOBC improvement (rms open / rms DOBC)", "x", False, ("min_dobc_improvement",)),
 }
@@ -336,8 +337,8 @@ def plot_sweep_dir(sweep_dir: Path, out: Path | None = None, *, quiet: bool = Fa
         raise UnreadableRun(f"{sweep_dir / 'runs.csv'}: not a consensus-mj sweep (no seed and status columns)")
     keys = header[: header.index("seed")]
     _check_sweep_rows(sweep_dir, keys, compare="dobc_improvement" in header, quiet=quiet)
-    metrics = [c for c in header[header.index("status") + 1 :] if c not in ("wall_time_share_s", "wall_time_s")]
-    ok = [r for r in rows if r.get("status") == RunStatus.OK]
+    metrics = [c for c in header[header.index("status") + 1 :] if c not in ("wall_time_share_s", "wall_time_s", "proven")]
+    ok = [r for r in rows if r.get("status") == RunStatus.OK and r.get("proven", "yes") == "yes"]  # as summary.json
     bounds = _bounds(sweep_dir)
     _mkdir(out)
     written = []

@@ -943,9 +943,9 @@ def _network_plots(log: _Logger, setup: Setup, result: RunResult) -> None:
     cumulative = np.cumsum(lost, axis=0)[index] if lost is not None else np.zeros((len(index), links.n_all))
     sent = (index + 1)[:, None] * np.ones((1, links.n_all))
     series = loss_series(cumulative, sent, links.labels())
-    colors = agent_colors(max(len(series.links), 1))
+    colors = agent_colors(10)[[0, 2, 4, 5, 6, 9, 1]]  # the palette without its red (the configured rate's) and orange
     log.series("plots/network/loss_rate", series.values,
-               colors=[_rgba(TEAM_RMS_COLOR)] + [_rgba(colors[j]) for j in range(len(series.links))],
+               colors=[_rgba(TEAM_RMS_COLOR)] + [_rgba(colors[j % len(colors)]) for j in range(len(series.links))],
                labels=series.labels, widths=[3.0] + [1.5] * len(series.links))
     _constant(log, "plots/network/loss_rate/configured", s.network.loss, color=LIMIT_COLOR,
               label=f"network.loss = {s.network.loss:g} (configured)")
