@@ -66,8 +66,25 @@ def _bar(args, total: int, label: str, unit: str = "step", *, delay: float = 0.0
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True,
-                delay=delay)
+    bar = tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True,
+               delay=delay)
+    _tick(bar)
+    return bar
+
+
+def _tick(bar) -> None:
+    """Redraw ``bar`` every second until it is closed: its elapsed time moves while a batch (many runs stepped
+    together, counted when the batch ends) is running, so a long first batch is not a frozen line."""
+    import threading
+    import time
+
+    def redraw() -> None:
+        while not bar.disable:
+            time.sleep(1.0)
+            if not bar.disable:
+                bar.refresh()
+
+    threading.Thread(target=redraw, name="progress-tick", daemon=True).start()
 
 
 def _render_options(args) -> tuple[tuple[int, int], float]:
@@ -129,6 +146,8 @@ def simulate(args, signals, argv: list[str]) -> int:
         _say(args, f"DOBC improvement (rms open / rms DOBC): {outcome.combined.dobc_improvement:.1f}x")
     if outcome.written.files:
         _say(args, f"  wrote {outcome.target}/: {', '.join(outcome.written.files)}")
+    if args.render and any(name.endswith(".mp4") for name in outcome.written.files):
+        _video_note()
     code, message = exit_status(outcome, signals)
     if message is None and code == 0 and _stdout_failure():
         code, message = 1, _stdout_failure()
@@ -190,6 +209,8 @@ def render(args, signals, argv: list[str]) -> int:
 
     size, fps = _render_options(args)
     recording = args.run_dir / "recording.rrd"
+    _say(args, f"{args.run_dir}: rendering the MuJoCo camera at {size[0]}x{size[1]}, {fps:g} fps (offscreen GL: a "
+               "minute or more for a long run)...")
     if recording.is_file():
         from .io.recording import read_recording  # rerun
         from .io.runread import load_run_dir
@@ -205,7 +226,17 @@ def render(args, signals, argv: list[str]) -> int:
         _say(args, line)
     if recording.is_file():
         _add_rendered(args, recording, before)
+        _video_note()
     return _failed_stdout()
+
+
+def _video_note() -> None:
+    """Warn (once: one command, one line) when the viewer here cannot play the video just embedded."""
+    from .io.video import viewer_video_note
+
+    note = viewer_video_note()
+    if note is not None:
+        log.warning("%s", note)
 
 
 def _add_rendered(args, recording, before: dict) -> None:

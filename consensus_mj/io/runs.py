@@ -161,6 +161,11 @@ def _simulate_and_write(request: RunRequest, signals: SignalGuard, rundir: RunDi
                          progress=None if tick is None else (lambda done: tick("", done)))
         runs = {"": (prepared, result)}
     log.info("simulation %.2f s", time.perf_counter() - started)
+    if request.options.render is not None:
+        (width, height), fps = request.options.render
+        frames = int(scenario.duration * fps) + 1
+        say(f"{scenario.name}: rendering {frames} frames of the MuJoCo camera ({width}x{height}, {fps:g} fps) to video "
+            "(offscreen GL: a minute or more for a long run)...")
     started = time.perf_counter()
     written = write_run(rundir, runs, combined=combined, model_xml=getattr(plant, "model_xml", None),
                         options=request.options, provenance=provenance(argv=request.argv, overrides=overrides),

@@ -9,11 +9,12 @@ the standard library is imported here.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["RenderFailed", "parse_size", "probe", "render_videos", "video_name"]
+__all__ = ["RenderFailed", "parse_size", "probe", "render_videos", "video_name", "viewer_video_note"]
 
 DEFAULT_SIZE = (960, 540)
 DEFAULT_FPS = 25.0
@@ -73,3 +74,12 @@ def render_videos(run_dir: Path, *, size: tuple[int, int] = DEFAULT_SIZE, fps: f
     if done.returncode != 0:
         raise RenderFailed(_failure(done))
     return [line for line in done.stdout.splitlines() if line.strip()]
+
+
+def viewer_video_note() -> str | None:
+    """One line when the rerun viewer here cannot play an embedded video (it decodes H.264 with FFmpeg), else None."""
+    if shutil.which("ffmpeg") is not None:
+        return None
+    return ("the native rerun viewer decodes the embedded video with FFmpeg, which is not on PATH here: install it "
+            "(apt install ffmpeg, brew install ffmpeg) to see the MuJoCo camera in the viewer; the video file itself "
+            "plays in any video player, and `rerun --web-viewer` plays it in the browser")
