@@ -49,7 +49,7 @@ class RunRequest:
     options: OutputOptions = OutputOptions()
     argv: list[str] | None = None
     labels: dict[str, str] = field(default_factory=dict)  # the flag or keyword of each override, for messages
-    sets: tuple[str, ...] = ()  # --set KEY=VALUE, applied before the other overrides
+    sets: tuple[str, ...] = ()  # --set KEY=VALUE, applied after the other overrides (what it sets is what runs)
 
 
 @dataclass
@@ -112,9 +112,10 @@ def run_to_directory(request: RunRequest, signals: SignalGuard, *, say: Callable
     with signals.interruptible():
         started = time.perf_counter()
         scenario = request.scenario if isinstance(request.scenario, Scenario) else load_scenario(request.scenario)
-        scenario, _ = set_values(scenario, request.sets, command="compare" if request.compare else "run")
         scenario = apply_overrides(scenario, plant=request.plant, seed=request.seed, duration=request.duration,
                                    labels=request.labels)
+        # --set last: what it sets is what runs (--duration rescales the file's transient, not a --set one)
+        scenario, _ = set_values(scenario, request.sets, command="compare" if request.compare else "run")
         target = request.out or default_target(scenario, comparing=request.compare)
         check_target(target, force=request.force)
         if request.compare and not scenario.observer.enabled:
