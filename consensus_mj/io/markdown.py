@@ -237,7 +237,7 @@ def summary_markdown(scenario: Scenario, result: RunResult, certificate: Certifi
 def compare_markdown(runs: Sequence[tuple[str, RunMetrics]]) -> str:
     """The comparison's summary: the improvement factor, both rms, both settling times (DOBC run first)."""
     lines = ["### DOBC vs open: what the observer buys", "",
-             "| run | rms x - x0 after the transient | max at the end | settling time | actuators at a limit |",
+             "| run | rms x - x0 after the transient (per coordinate) | max at the end | settling time | actuators at a limit |",
              "| --- | --- | --- | --- | --- |"]
     for name, m in runs:
         tr = m.tracking
