@@ -46,9 +46,12 @@ def test_no_dobc_and_seed_flags(tmp_path):
 def test_analyze_prints_the_bounds(capsys):
     from consensus_mj.cli import main
 
-    assert main(["analyze", "paper-case2-dobc", "-q"]) == 0 and capsys.readouterr().out == ""
+    assert main(["analyze", "paper-case2-dobc", "-q"]) == 0  # -q: no chatter, but the report is the output
+    quiet = capsys.readouterr()
+    assert quiet.err == "" and "verdict: proven" in quiet.out
     assert main(["analyze", "paper-case2-dobc"]) == 0  # the certificate is memoized: in process, once
     out = capsys.readouterr().out
+    assert out == quiet.out
     assert "2.218" in out and "14.574" in out
     assert "Hurwitz" in out and "not negative definite" in out
     assert "verdict: proven" in out
