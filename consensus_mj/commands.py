@@ -33,6 +33,16 @@ def _say(args, text: str) -> None:
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - the interpreter's own final flush must not fail again
 
 
+def _output(args, text: str) -> None:
+    """Print a command's product (analyze's report, the schema): -q silences chatter, not the output asked for."""
+    quiet = args.quiet
+    args.quiet = False
+    try:
+        _say(args, text)
+    finally:
+        args.quiet = quiet
+
+
 def _failed_stdout() -> int:
     """Exit 1 with one line when stdout failed (a command whose work is its output), else 0."""
     from .cli import _error
@@ -56,8 +66,25 @@ def _bar(args, total: int, label: str, unit: str = "step", *, delay: float = 0.0
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True,
-                delay=delay)
+    bar = tqdm(total=total, desc=label, unit=unit, unit_scale=True, leave=False, file=sys.stderr, dynamic_ncols=True,
+               delay=delay)
+    _tick(bar)
+    return bar
+
+
+def _tick(bar) -> None:
+    """Redraw ``bar`` every second until it is closed: its elapsed time moves while a batch (many runs stepped
+    together, counted when the batch ends) is running, so a long first batch is not a frozen line."""
+    import threading
+    import time
+
+    def redraw() -> None:
+        while not bar.disable:
+            time.sleep(1.0)
+            if not bar.disable:
+                bar.refresh()
+
+    threading.Thread(target=redraw, name="progress-tick", daemon=True).start()
 
 
 def _render_options(args) -> tuple[tuple[int, int], float]:
@@ -93,7 +120,7 @@ def simulate(args, signals, argv: list[str]) -> int:
     options = OutputOptions(record=not args.no_record, connect=args.connect, render=render)
     request = RunRequest(scenario=args.scenario, compare=comparing, dobc=not getattr(args, "no_dobc", False),
                          plant=args.plant, seed=args.seed, duration=args.duration, allow_unproven=args.allow_unproven,
-                         out=args.out, force=args.force, options=options, argv=argv, labels=FLAGS)
+                         out=args.out, force=args.force, options=options, argv=argv, labels=FLAGS, sets=tuple(args.set))
     bars: list = []
 
     def progress(total: int):
@@ -119,6 +146,8 @@ def simulate(args, signals, argv: list[str]) -> int:
         _say(args, f"DOBC improvement (rms open / rms DOBC): {outcome.combined.dobc_improvement:.1f}x")
     if outcome.written.files:
         _say(args, f"  wrote {outcome.target}/: {', '.join(outcome.written.files)}")
+    if args.render and any(name.endswith(".mp4") for name in outcome.written.files):
+        _video_note()
     code, message = exit_status(outcome, signals)
     if message is None and code == 0 and _stdout_failure():
         code, message = 1, _stdout_failure()
@@ -135,6 +164,8 @@ def analyze(args, signals, argv: list[str]) -> int:
     from .cli import FLAGS
     from .io.report import analyze_text, certificate_json
     from .sim.pipeline import prepare
+    from .spec.points import set_values
+    from .spec.scenario import load_scenario
 
     import threading
 
@@ -146,18 +177,19 @@ def analyze(args, signals, argv: list[str]) -> int:
         note.start()  # a line on stderr when the certificate takes more than a second
     try:
         with signals.interruptible():
-            prepared = prepare(args.scenario, seed=args.seed, plant=args.plant, dobc=not args.no_dobc,
+            scenario, _ = set_values(load_scenario(args.scenario), args.set, command="analyze")
+            prepared = prepare(scenario, seed=args.seed, plant=args.plant, dobc=not args.no_dobc,
                                allow_unproven=True, full_proof=True, network_scan=args.network, labels=FLAGS)
     finally:
         note.cancel()
-    _say(args, json.dumps(certificate_json(prepared.certificate), indent=2) if args.json else analyze_text(prepared.certificate))
+    _output(args, json.dumps(certificate_json(prepared.certificate), indent=2) if args.json else analyze_text(prepared.certificate))
     return _failed_stdout()
 
 
 def schema(args, signals, argv: list[str]) -> int:
     from .spec.schema import scenario_json_schema
 
-    _say(args, json.dumps(scenario_json_schema(), indent=2))
+    _output(args, json.dumps(scenario_json_schema(), indent=2))
     return _failed_stdout()
 
 
@@ -177,6 +209,8 @@ def render(args, signals, argv: list[str]) -> int:
 
     size, fps = _render_options(args)
     recording = args.run_dir / "recording.rrd"
+    _say(args, f"{args.run_dir}: rendering the MuJoCo camera at {size[0]}x{size[1]}, {fps:g} fps (offscreen GL: a "
+               "minute or more for a long run)...")
     if recording.is_file():
         from .io.recording import read_recording  # rerun
         from .io.runread import load_run_dir
@@ -192,7 +226,17 @@ def render(args, signals, argv: list[str]) -> int:
         _say(args, line)
     if recording.is_file():
         _add_rendered(args, recording, before)
+        _video_note()
     return _failed_stdout()
+
+
+def _video_note() -> None:
+    """Warn (once: one command, one line) when the viewer here cannot play the video just embedded."""
+    from .io.video import viewer_video_note
+
+    note = viewer_video_note()
+    if note is not None:
+        log.warning("%s", note)
 
 
 def _add_rendered(args, recording, before: dict) -> None:
@@ -300,10 +344,16 @@ def _sweep_line(outcome) -> str:
     outside = outcome.summary.get("rows_outside_plan", 0)
     if outside:
         made += f" ({outside} row(s) of points not in this plan stay in runs.csv)"
+    from .io.sweepout import window_line
+
+    unproven = outcome.summary["overall"].get("unproven", 0)
+    if unproven:
+        made += f"; {unproven} unproven (--allow-unproven), not in the statistics"
     if not rms.get("count"):
-        return f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; no run ended ok, so no rms statistics"
-    return (f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; rms after transient over the {rms['count']} ok "
-            f"run(s): p50 {rms['p50']:.4g}, p95 {rms['p95']:.4g}, max {rms['max']:.4g} m")
+        return f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; no proven run ended ok, so no rms statistics"
+    return (f"  {made}; {outcome.failed} of {len(outcome.rows)} not ok; rms after the window's start over the "
+            f"{rms['count']} ok run(s): p50 {rms['p50']:.4g}, p95 {rms['p95']:.4g}, max {rms['max']:.4g} m\n"
+            + window_line(outcome.summary["window"], runs=rms["count"]))
 
 
 def sweep(args, signals, argv: list[str]) -> int:
@@ -472,6 +522,9 @@ def add_scorecard_parser(sub, common) -> None:
                                            "mismatch, turbulence, gust and the [scorecard.variants])")
     sc.add_argument("--seeds", help="seeds: 1-16, 1,5,9 or 3 (default the scenario's [scorecard] seeds, 1-16)")
     sc.add_argument("--plant", help="override every run's plant.kind")
+    sc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="set a key path of the file format in every cell (repeatable; one value each), "
+                         "e.g. --set transient=40 for a later evaluation window")
     _add_executor_arguments(sc)
     sc.add_argument("--out", type=Path, help="output directory (default runs/<scenario name>-scorecard/)")
     sc.add_argument("--resume", action="store_true", help="keep the rows of DIR/runs.csv and run only the missing runs")
@@ -487,13 +540,14 @@ def scorecard(args, signals, argv: list[str]) -> int:
     from .io.outputs import check_output_path, make_directories, write_text
     from .io.scorecard import junit_xml, markdown_table, run_scorecard
     from .io.signals import signal_exit
+    from .spec.points import set_values
     from .spec.scenario import load_scenario
     from .spec.scorecard import scorecard_plan
 
     with signals.interruptible():
         if args.junit is not None:
             check_output_path(args.junit, what="JUnit report")
-        scenario = load_scenario(args.scenario)
+        scenario, _ = set_values(load_scenario(args.scenario), args.set, command="scorecard")
         plan = scorecard_plan(scenario, laws=args.laws, disturbances=args.disturbances, seeds=args.seeds, plant=args.plant)
     bar = _bar(args, len(plan), str(scenario.name), unit="run")
 
@@ -519,6 +573,11 @@ def scorecard(args, signals, argv: list[str]) -> int:
                f"runs in {sweep_outcome.directory / 'runs.csv'} (finish with --resume)")
         return 1
     _say(args, markdown_table(outcome.rows))
+    if sweep_outcome is not None and "window" in sweep_outcome.summary:
+        from .io.sweepout import window_line
+
+        ran = sweep_outcome.summary["overall"]["metrics"]["rms_after_transient"].get("count", 0)
+        _say(args, window_line(sweep_outcome.summary["window"], runs=ran).strip())
     _say(args, f"wrote {outcome.directory / 'scorecard.csv'}" + (f", {outcome.figure}" if outcome.figure else ""))
     if outcome.figure_note:
         _error(f"heat map not written: {outcome.figure_note}")

@@ -24,7 +24,7 @@ import pytest
 from consensus_mj.core.enums import RunStatus
 from consensus_mj.core.errors import BadInput
 from consensus_mj.io.sweepdir import SweepRefused, run_sweep, worst_point
-from consensus_mj.io.sweepout import as_written, read_sweep_rows
+from consensus_mj.io.sweepout import ADDED_0_4, as_written, read_sweep_rows
 from consensus_mj.resources import scenarios_dir
 from consensus_mj.sim import sweep as sw
 from consensus_mj.sim.pipeline import execute, prepare
@@ -537,21 +537,37 @@ def test_cli_a_dask_worker_killed_mid_sweep_costs_time_not_rows(tmp_path):
     assert sorted(int(r["seed"]) for r in rows) == list(range(1, 33)) and all(r["status"] == "ok" for r in rows)
 
 
-def test_a_sweep_of_version_0_2_resumes_and_its_column_takes_its_new_name(tmp_path):
-    """0.2 named the time column wall_time_s: its directories still resume (and plot) with 0.3."""
+def _as_older(csv_path, *, rename: bool) -> None:
+    """Rewrite runs.csv as 0.3 wrote it (none of the 0.4 columns: proven, rms_after_settling, the body metrics), and with
+    ``rename`` as 0.2 (wall_time_s)."""
+    import csv as _csv
+
+    with open(csv_path, newline="") as handle:
+        table = list(_csv.reader(handle))
+    keep = [i for i, name in enumerate(table[0]) if name not in ADDED_0_4]
+    rows = [[line[i] for i in keep] for line in table]
+    if rename:
+        rows[0] = ["wall_time_s" if c == "wall_time_share_s" else c for c in rows[0]]
+    csv_path.write_text("".join(",".join(line) + "\n" for line in rows))
+
+
+@pytest.mark.parametrize("version", ["0.2", "0.3"])
+def test_a_sweep_of_an_older_version_resumes_and_takes_the_new_columns(tmp_path, version):
+    """0.2 named the time column wall_time_s, 0.3 had no proven and rms_after_settling: both resume (and plot)."""
+    from dataclasses import replace
+
     scenario = load_scenario(short(tmp_path, duration=2.0))
     out = tmp_path / "old"
     first = run_sweep(scenario, plan_points("1-2"), out=out, workers=1)
     csv_path = out / "runs.csv"
-    rows = list(csv.reader(csv_path.read_text().splitlines()))
-    assert rows[0][-1] == "wall_time_share_s"
-    # What 0.2 wrote: no body columns (0.4), the time column under its old name.
-    kept = [i for i, name in enumerate(rows[0]) if name not in sw.BODY_METRICS]
-    old = [[row[i] for i in kept] for row in rows]
-    old[0][-1] = "wall_time_s"
-    csv_path.write_text("".join(",".join(row) + "\n" for row in old))
+    _as_older(csv_path, rename=version == "0.2")
     resumed = run_sweep(scenario, plan_points("1-3"), out=out, workers=1, resume=True)
     assert resumed.resumed == 2 and resumed.complete
-    blank = {name: None for name in sw.BODY_METRICS}  # the old rows have none
-    assert without_wall(resumed.rows[:2]) == without_wall([replace(r, **blank) for r in first.rows])
-    assert csv_path.read_text().splitlines()[0].endswith(",wall_time_share_s")
+    blank = {name: None for name in ("rms_after_settling", *sw.BODY_METRICS)}
+    old_rows = [replace(row, **blank) for row in first.rows]  # an older file did not keep them
+    assert without_wall(resumed.rows[:2]) == without_wall(old_rows)
+    fresh = run_sweep(scenario, plan_points("3"), out=tmp_path / "fresh", workers=1)
+    assert without_wall(resumed.rows[2:]) == without_wall(fresh.rows)  # the new row has every column
+    header = csv_path.read_text().splitlines()[0]
+    assert header.endswith(",rms_after_settling,min_clearance,contact_periods,filter_active_fraction,deadlocks,"
+                           "wall_time_share_s") and ",status,proven," in header

@@ -12,10 +12,13 @@ import numpy as np
 
 from ..core.enums import LawKind, Omitted
 from ..model.certificate import Certificate, GainBound, NetworkFacts
+from ..model.netcert import DELAY_SCAN_STEPS
 from ..sim.proof import LAW_NAMES, LAW_TITLES, continuous_text, fmt_bound, verdict_text
+from ..sim.events import Event
+from .recording_network import network_account
 from ..sim.results import RunMetrics, RunResult, to_json
 
-__all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number"]
+__all__ = ["table", "analyze_text", "certificate_json", "summary_text", "fmt_number", "event_line"]
 
 
 def table(header: list[str], rows: list[list[str]], *, align: str) -> str:
@@ -148,11 +151,22 @@ def _delay_margin(n: NetworkFacts) -> str:
     top, margin = n.delay_scan_limit_steps, n.delay_margin_steps
     if top is not None and margin >= top:
         text = f"at least {margin} (every delay 0-{margin} stable"
-        text += f", the scan's limit)" if n.delay_scanned else f"; consensus-mj analyze --network scans further)"
+        text += f", the scan's limit: {_scan_limit(n)})" if n.delay_scanned else f"; consensus-mj analyze --network scans further)"
     else:
         text = f"{margin} (first unstable delay {margin + 1}, scanned to {top})"
     pockets = ", ".join(f"{a}-{b}" for a, b in n.stable_delays_beyond_margin)
     return text + (f"; stable again beyond it: {pockets}" if pockets else "")
+
+
+def _scan_limit(n: NetworkFacts) -> str:
+    """What stops the delay scan, and what extends it."""
+    if n.delay_scan_limit_steps is not None and n.lossless_delay_limit_steps is not None \
+            and n.delay_scan_limit_steps >= DELAY_SCAN_STEPS:
+        return f"{DELAY_SCAN_STEPS} steps, the most it scans"
+    if n.mean_square and n.size_limit_rows is not None:
+        return (f"beyond {n.delay_scan_limit_steps} steps the second moment with loss exceeds {n.size_limit_rows} rows; "
+                f"with loss 0 the scan reaches {n.lossless_delay_limit_steps} steps")
+    return f"beyond it the delayed loop exceeds {n.size_limit_rows} rows; fewer agents scan further"
 
 
 def _loss_margin(n: NetworkFacts) -> str:
@@ -219,6 +233,11 @@ def _arrays_first(value: Any) -> Any:
     return value
 
 
+def event_line(event: Event) -> str:
+    """An event as one line: its time first (a text that names its own time keeps it)."""
+    return event.text if " at t = " in event.text else f"t = {event.t:.2f} s: {event.text}"
+
+
 def summary_text(result: RunResult) -> str:
     """The table ``run`` prints for one run."""
     m = result.metrics
@@ -232,17 +251,23 @@ def summary_text(result: RunResult) -> str:
         [f"rms |d - dhat| after {w:g} s [m/s]", fmt_number(dist.rms_estimation_error_after_transient),
          *[fmt_number(dist.per_axis_rms_estimation_error[a]) for a in m.axes]],
         [f"settling time ({tr.settling_tolerance:g} m) [s]", fmt_number(tr.settling_time, ".2f"), *["" for _ in m.axes]],
+        ["rms |x - x0| after settling [m]", fmt_number(tr.rms_after_settling), *["" for _ in m.axes]],
     ]
     law = LAW_NAMES[m.law]
     lines = [f"{m.scenario}: plant {m.plant.value}, {law}, seed {m.seed}, {m.agents} agents, status {m.status.value}"]
     lines += ["  " + line for line in table(["", "all", *m.axes], rows, align="<" + ">" * (1 + len(m.axes))).splitlines()]
+    if len(m.axes) > 1 and tr.rms_after_transient is not None:
+        lines.append(f"  (rms over agents and axes, per coordinate: the rms of the distance |x_i - x0| is "
+                     f"{tr.rms_after_transient * math.sqrt(len(m.axes)):.4f} m)")
     steps = f"{m.control_steps} control steps" + (f", {m.physics_steps} physics steps" if m.physics_steps is not None else "")
     rtf = fmt_number(m.real_time_factor, ".0f")
     lines.append(f"  {steps}, wall {m.wall_time_s:.2f} s ({rtf}x real time)")
+    if m.network is not None:
+        lines.append(f"  {network_account(m.network)}")
     lines += [f"  {line}" for line in bodies_lines(m)]
     for event in result.events:
         if event.kind.value in ("diverged", "interrupted", "error", "warning"):
-            lines.append(f"  {event.text} at t = {event.t:.2f} s")
+            lines.append(f"  {event_line(event)}")
     return "\n".join(lines)
 
 

@@ -20,6 +20,7 @@ from ..core.errors import BadInput, MissingEnvironment
 from ..sim.pipeline import Prepared, apply_overrides, compare, execute, make_plant, prepare_setup
 from ..sim.results import CompareMetrics, RunResult
 from ..sim.proof import law_kind
+from ..spec.points import set_values
 from ..spec.scenario import load_scenario
 from ..spec.schema import Scenario
 from ..spec.setup import realize
@@ -48,6 +49,7 @@ class RunRequest:
     options: OutputOptions = OutputOptions()
     argv: list[str] | None = None
     labels: dict[str, str] = field(default_factory=dict)  # the flag or keyword of each override, for messages
+    sets: tuple[str, ...] = ()  # --set KEY=VALUE, applied after the other overrides (what it sets is what runs)
 
 
 @dataclass
@@ -112,6 +114,8 @@ def run_to_directory(request: RunRequest, signals: SignalGuard, *, say: Callable
         scenario = request.scenario if isinstance(request.scenario, Scenario) else load_scenario(request.scenario)
         scenario = apply_overrides(scenario, plant=request.plant, seed=request.seed, duration=request.duration,
                                    labels=request.labels)
+        # --set last: what it sets is what runs (--duration rescales the file's transient, not a --set one)
+        scenario, _ = set_values(scenario, request.sets, command="compare" if request.compare else "run")
         target = request.out or default_target(scenario, comparing=request.compare)
         check_target(target, force=request.force)
         if request.compare and not scenario.observer.enabled:
@@ -140,6 +144,8 @@ def _simulate_and_write(request: RunRequest, signals: SignalGuard, rundir: RunDi
                                                               ("duration", request.duration)) if v is not None}
     if not request.compare and not request.dobc:
         overrides["dobc"] = False
+    if request.sets:
+        overrides["set"] = list(request.sets)
     say(f"{scenario.name}: simulating {scenario.duration:g} s of {scenario.agents} agents on the "
         f"{scenario.plant.kind.value} plant -> {rundir.target}/")
     steps = scenario.n_control_steps() + 1
@@ -156,6 +162,11 @@ def _simulate_and_write(request: RunRequest, signals: SignalGuard, rundir: RunDi
                          progress=None if tick is None else (lambda done: tick("", done)))
         runs = {"": (prepared, result)}
     log.info("simulation %.2f s", time.perf_counter() - started)
+    if request.options.render is not None:
+        (width, height), fps = request.options.render
+        frames = int(scenario.duration * fps) + 1
+        say(f"{scenario.name}: rendering {frames} frames of the MuJoCo camera ({width}x{height}, {fps:g} fps) to video "
+            "(offscreen GL: a minute or more for a long run)...")
     started = time.perf_counter()
     written = write_run(rundir, runs, combined=combined, model_xml=getattr(plant, "model_xml", None),
                         options=request.options, provenance=provenance(argv=request.argv, overrides=overrides),

@@ -49,7 +49,7 @@ from .markdown import SweepRank
 from .outputs import make_directories, write_bytes, write_json, write_text
 from .provenance import provenance
 from .rundir import lock_directory
-from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary
+from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary, window_summary
 
 __all__ = ["SweepRefused", "SweepOutcome", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
            "RUNS_CSV", "SUMMARY_JSON"]
@@ -428,6 +428,7 @@ def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict
     """Write ``summary.json`` (``runs.csv`` is complete: it was written after each batch); the outcome."""
     rows = progress.ordered()
     data = summary(rows, plan.keys, compare=progress.compare)
+    data["window"] = window_summary(rows, window_start(scenario, plan))
     data.update({"scenario": scenario.name, "planned_runs": progress.planned, "complete": len(rows) == progress.planned,
                  "interrupted_by": stopped, "worker_lost": lost, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
                  "plant": info["overrides"].get("plant"), "compare": progress.compare, "provenance": info})
@@ -435,6 +436,13 @@ def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict
     return SweepOutcome(directory=progress.target, keys=plan.keys, rows=rows, planned=progress.planned, resumed=resumed,
                         interrupted_by=stopped, wall_time_s=time.perf_counter() - started, summary=data,
                         worker_lost=lost)
+
+
+def window_start(scenario: Scenario, plan: SweepPlan) -> float | None:
+    """Where every point's evaluation window starts [s] (None: ``transient`` or ``duration`` is swept)."""
+    if any(key in ("transient", "duration") for key in plan.keys):
+        return None
+    return None if scenario.transient is None else float(scenario.transient)
 
 
 # ------------------------------------------------------------ worst point ---
@@ -495,12 +503,21 @@ def _why(worst: WorstPoint, rows: Sequence[SweepRow]) -> tuple[str, ...]:
     if settle is None:
         lines = [f"it never stays inside the {tol:g} m settling band within the run{median}: its whole evaluation window "
                  f"from {window:g} s is transient"]
+    elif settled is not None and abs(settle - settled[0]) <= 0.02 * settled[0]:
+        lines = [f"it settles at {settle:.3g} s, as the sweep's median run does (p50 {settled[0]:.3g} s): its settling "
+                 "does not set it apart" + (f"; like most runs it settles after the window opens at {window:g} s"
+                                            if settle > window else "")]
     elif settle > window:
         lines = [f"it settles into the {tol:g} m band at {settle:.3g} s{median}, after the evaluation window opens at "
                  f"{window:g} s: the end of its transient counts in its rms"]
     else:
         lines = [f"it settles at {settle:.3g} s{median}, before the window opens at {window:g} s: its steady error "
                  "itself is larger"]
+    after = row.metric("rms_after_settling")
+    spread_after = _percentiles(rows, "rms_after_settling")
+    if after is not None and spread_after is not None:
+        lines.append(f"rms after settling {after:.3g} m against the sweep's p50 {spread_after[0]:.3g} and p95 "
+                     f"{spread_after[1]:.3g} m")
     for metric, unit in (("max_abs_after_transient", "m"), ("rms_estimation_error", "m/s")):
         value, spread = row.metric(metric), _percentiles(rows, metric)
         if value is not None and spread is not None:

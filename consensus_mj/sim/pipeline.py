@@ -38,7 +38,7 @@ from .events import Event
 from .bodies import BodyGuard
 from .bodymetrics import body_results
 from .loop import Schedule, run_loop
-from .metrics import MetricsAccumulator
+from .metrics import MetricsAccumulator, settling_warning
 from .proof import compile_loop, gate, law_kind, prove, verdict_text
 from .results import (CompareMetrics, LimitHits, LimitSaturation, LinkCounts, NetworkMetrics, RunMetrics, RunResult,
                       SaturationMetrics, dobc_improvement)
@@ -367,7 +367,7 @@ def _network_metrics(p: Prepared, counts) -> NetworkMetrics | None:
         return None
     net = p.loop.network
     sent, lost, delayed = int(counts.sent.sum()), int(counts.lost.sum()), int(counts.delayed.sum())
-    links = [LinkCounts(link=label, sent=int(a), lost=int(b), delayed=int(c))
+    links = [LinkCounts(link=label, sent=int(a), lost=int(b), delayed=int(c), realized_loss_rate=int(b) / int(a) if a else None)
              for label, a, b, c in zip(counts.labels, counts.sent, counts.lost, counts.delayed)]
     return NetworkMetrics(delay_steps=net.delay, delay_s=net.delay * p.loop.h, loss_rate=net.loss, position_noise=net.noise,
                           messages_sent=sent, messages_lost=lost, messages_delayed=delayed,
@@ -423,7 +423,9 @@ def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int
     saturation, warnings = saturation_metrics(out, b, h=h, agents=s.agents)
     tracking, disturbance = out.metrics.result(b)
     bodies = body_results(p, out, b, tracking=tracking, saturation=saturation)
-    events = sorted(_start_events(p) + list(out.events) + warnings + bodies.events, key=lambda e: e.t)
+    late = settling_warning(tracking, float(s.transient))
+    events = sorted(_start_events(p) + list(out.events) + warnings + bodies.events + ([late] if late else []),
+                    key=lambda e: e.t)
     simulated = float(t[-1]) if len(t) else 0.0
     wall = out.wall_time_s / size
     ideal = p.plant == PlantKind.IDEAL

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ..control.compiled import DENSE_MAX_AGENTS
-from ..core.enums import LawKind, PlantKind, RunStatus
+from ..core.enums import EventKind, LawKind, PlantKind, RunStatus
 from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment, WorkerLost
 from ..plants import MAX_CONTACT_TEAMS
 from ..spec.points import SweepPlan, SweepPoint, point_scenario, value_text
@@ -69,7 +69,7 @@ __all__ = [
 ]
 
 METRICS = ("rms_after_transient", "max_abs_after_transient", "settling_time", "rms_estimation_error", "control_energy",
-           "min_clearance", "contact_periods", "filter_active_fraction", "deadlocks")
+           "rms_after_settling", "min_clearance", "contact_periods", "filter_active_fraction", "deadlocks")
 # The body columns (consensus_mj 0.4): sweep directories written before them have the other columns only.
 BODY_METRICS = ("min_clearance", "contact_periods", "filter_active_fraction", "deadlocks")
 AGENTS_PER_BATCH = 512  # a packed run costs least per agent-step around 128-256 teams of 4 (benchmarks/README.md)
@@ -107,6 +107,10 @@ class SweepRow:
         model are stepped together, so no run has a wall time of its own.
     control_energy : float or None
         ``control_energy`` of ``metrics.json``: the mean over the evaluation window and the agents of ``|u_i|^2`` [m^2/s^2].
+    rms_after_settling : float or None
+        ``tracking.rms_after_settling`` [m]: from the run's own settling time to its end (None: never settled).
+    proven : bool
+        The gate certified the point's law (False: run with ``allow_unproven``; kept out of the statistics).
     min_clearance, contact_periods, filter_active_fraction, deadlocks : float or None
         ``safety`` of ``metrics.json``: the smallest clearance [m] (negative: shells overlapped), the control
         periods with a robot-robot contact, the safety filter's active fraction (None without a filter) and the
@@ -123,6 +127,8 @@ class SweepRow:
     dobc_improvement: float | None = None
     wall_time_share_s: float = 0.0
     control_energy: float | None = None
+    rms_after_settling: float | None = None
+    proven: bool = True
     min_clearance: float | None = None
     contact_periods: float | None = None
     filter_active_fraction: float | None = None
@@ -153,7 +159,8 @@ def _row(key: RowKey, main: RunMetrics, open_loop: RunMetrics | None) -> SweepRo
                     settling_time=main.tracking.settling_time,
                     rms_estimation_error=main.disturbance.rms_estimation_error_after_transient,
                     dobc_improvement=improvement, wall_time_share_s=wall, control_energy=main.control_energy,
-                    **_body_columns(main))
+                    rms_after_settling=main.tracking.rms_after_settling,
+                    proven=not any(event.kind == EventKind.UNPROVEN for event in main.events), **_body_columns(main))
 
 
 def _body_columns(m: RunMetrics) -> dict[str, float | None]:
