@@ -153,7 +153,7 @@ def test_a_sweep_directory_is_plotted_and_a_foreign_one_refused(tmp_path):
              "2.0,1,ok,0.2,0.3,4,0.02,0.6,0.3", "2.0,2,diverged,,,,,,0.3"]
     (sweep / "runs.csv").write_text("\n".join(lines) + "\n")
     assert plot_run_dir(sweep, quiet=True) == 0
-    metrics = header[4:-1]
+    metrics = header[3:-1]
     assert {p.name for p in (sweep / "figures").iterdir()} == (
         {f"hist_{m}.png" for m in metrics} | {f"box_{m}_by_controller.gamma.png" for m in metrics})
     (sweep / "runs.csv").write_text("a,b\n1,2\n")
@@ -174,7 +174,7 @@ def test_plot_checks_every_row_of_a_sweep_and_says_when_it_is_unfinished(tmp_pat
     (sweep / "runs.csv").write_text(head + "\n1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2\n1.0,2,ok,0.1\n")  # killed mid-row
     assert main(["plot", str(sweep)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "runs.csv:3: expected 11 cells, got 4" in err, err
+    assert err.count("\n") == 1 and "runs.csv:3: expected 9 cells, got 4" in err, err
     (sweep / "runs.csv").write_text(head + "\n")
     assert main(["plot", str(sweep)]) == 2
     assert "runs.csv: no rows yet: nothing to plot" in capsys.readouterr().err

@@ -282,7 +282,7 @@ def test_a_resume_with_fewer_points_keeps_the_other_rows(tmp_path):
     (lambda t: t.replace(",ok,", ",running,", 1), "runs.csv:2: status: expected one of ok, diverged, error"),
     (lambda t: t.replace("\n2,ok,", "\nx,ok,", 1), "runs.csv:3: seed: expected an integer"),
     (lambda t: t + t.splitlines()[1] + "\n", "runs.csv:4: the point seed 1 is there twice"),
-    (lambda t: t + "1,ok\n", "runs.csv:4: expected 12 cells, got 2"),
+    (lambda t: t + "1,ok\n", "runs.csv:4: expected 14 cells, got 2"),
     (lambda t: _set_cell(t, 1, "rms_after_transient", "banana"), "runs.csv:2: rms_after_transient: expected a number or nothing"),
     (lambda t: _set_cell(t, 1, "rms_after_transient", "1e999"), "runs.csv:2: rms_after_transient: expected a finite number"),
     (lambda t: _set_cell(t, 2, "rms_after_transient", "-5"), "runs.csv:3: rms_after_transient: expected a number >= 0"),
