@@ -4,6 +4,7 @@
 class                  exit   meaning
 =====================  =====  ==============================================
 :class:`BadInput`      2      a file, flag or argument is wrong; nothing was written
+:class:`UserCodeError`  2     a user's law (``controller.object``) raised, exited or returned what cannot run
 :class:`MissingEnvironment`  2  an extra, GL or a scheduler is missing; checked before any work
 :class:`WriteFault`    1      a file could not be written; what was complete is kept
 :class:`WorkerLost`    1      a sweep's worker process died; the rows done are kept
@@ -16,7 +17,7 @@ Messages are one line: file (or flag) and key first, then what was expected.
 
 from __future__ import annotations
 
-__all__ = ["ConsensusError", "BadInput", "MissingEnvironment", "WriteFault", "WorkerLost", "Interrupted", "EXIT_CODES", "exit_code",
+__all__ = ["ConsensusError", "BadInput", "UserCodeError", "MissingEnvironment", "WriteFault", "WorkerLost", "Interrupted", "EXIT_CODES", "exit_code",
            "missing_package"]
 
 
@@ -30,6 +31,14 @@ class BadInput(ConsensusError, ValueError):
     """Bad input (a scenario file, a flag, an argument of the Python API): nothing was written."""
 
     exit_code = 2
+
+
+class UserCodeError(BadInput):
+    """A user's law (``controller.object``) raised, called ``sys.exit``, or returned what the loop cannot use.
+
+    Exit 2 like any bad input: before the loop nothing is written; in the loop the run ends with status ``error``
+    and its directory records it (:mod:`consensus_mj.core.usercode`).
+    """
 
 
 class MissingEnvironment(ConsensusError):

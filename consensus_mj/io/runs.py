@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..core.enums import LawKind, PlantKind, RunStatus
+from ..core.enums import EventKind, LawKind, PlantKind, RunStatus
 from ..core.errors import BadInput, MissingEnvironment
 from ..sim.pipeline import Prepared, apply_overrides, compare, execute, make_plant, prepare_setup
 from ..sim.results import CompareMetrics, RunResult
@@ -168,17 +168,33 @@ def exit_status(outcome: RunOutcome, signals: SignalGuard) -> tuple[int, str | N
     """The exit code of a written run, and the one error line to print (if any)."""
     from .signals import signal_exit
 
-    if signals.pending():
-        return signal_exit(signals.pending()), None
     results = list(outcome.results.values())
+    where = f"{outcome.target}/" if outcome.written.files else "nothing written"
     for result in results:
         if result.status == RunStatus.INTERRUPTED:
-            return signal_exit(result.interrupted_by), None
+            name = result.interrupted_by or signals.pending()
+            t = result.metrics.simulated_time
+            return signal_exit(name), f"interrupted by {name} at t = {t:.6g} s; the run so far: {where} (status interrupted)"
+    if signals.pending():
+        return signal_exit(signals.pending()), f"interrupted by {signals.pending()} after the run; its outputs: {where}"
     if outcome.written.failure is not None:
         return 1, outcome.written.failure
     for result in results:
         if result.status == RunStatus.ERROR:
-            return 1, f"{result.events[-1].text} (outputs so far were written)"
+            return _error_status(result, outcome.target)
     if any(result.status == RunStatus.DIVERGED for result in results):
         return 3, None
     return 0, None
+
+
+def _error_status(result: RunResult, target: Path) -> tuple[int, str]:
+    """A run that ended in an error: its own exit code (2 for the user's law) and its one line, at the failing sample."""
+    from ..core.errors import ConsensusError, exit_code
+
+    event = next((e for e in reversed(result.events) if e.kind == EventKind.ERROR), None)
+    when = f"at t = {event.t:.6g} s; " if event is not None else ""
+    failure = result.failure
+    if isinstance(failure, ConsensusError):
+        return exit_code(failure), f"{failure} ({when}the run so far is in {target}/, status error)"
+    what = f"{type(failure).__name__}: {failure}" if failure is not None else "unknown error"
+    return 1, f"the run stopped: {what} ({when}the run so far is in {target}/, status error)"

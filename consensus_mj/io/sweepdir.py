@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import BadInput, WorkerLost, WriteFault
+from ..core.errors import BadInput, UserCodeError, WorkerLost, WriteFault
 from ..sim import sweep as sweep_module
 from ..sim.sweep import CheckedPlan, Executor, SweepRow, check_plan, make_executor, plan_batches, run_batches
 from ..spec.points import SweepPlan, SweepPoint
@@ -392,6 +392,10 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
         stopped = run_batches(tasks, executor, on_batch=progress.add)
     except WorkerLost as error:  # the rows of the batches done are in runs.csv: the summary says what is missing
         stopped, lost = None, str(error)
+    except UserCodeError as error:  # the user's law failed in a run: the rows done stay, the sweep stops (exit 2)
+        done = _finish(scenario, plan, progress, info, resumed=resumed, stopped=None, started=started, failed=str(error))
+        raise UserCodeError(f"{error} (sweep stopped: {len(done.rows)} of {done.planned} rows in "
+                            f"{target / 'runs.csv'})") from None
     _logger.info("runs %.2f s (%d runs)", time.perf_counter() - ran, len(progress.rows) - resumed)
     return _finish(scenario, plan, progress, info, resumed=resumed, stopped=stopped, started=started, lost=lost)
 
@@ -424,12 +428,12 @@ def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: 
 
 
 def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict[str, Any], *, resumed: int,
-            stopped: str | None, started: float, lost: str | None = None) -> SweepOutcome:
+            stopped: str | None, started: float, lost: str | None = None, failed: str | None = None) -> SweepOutcome:
     """Write ``summary.json`` (``runs.csv`` is complete: it was written after each batch); the outcome."""
     rows = progress.ordered()
     data = summary(rows, plan.keys, compare=progress.compare)
     data.update({"scenario": scenario.name, "planned_runs": progress.planned, "complete": len(rows) == progress.planned,
-                 "interrupted_by": stopped, "worker_lost": lost, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
+                 "interrupted_by": stopped, "worker_lost": lost, "user_code_error": failed, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
                  "plant": info["overrides"].get("plant"), "compare": progress.compare, "provenance": info})
     write_json(progress.target / SUMMARY_JSON, data)
     return SweepOutcome(directory=progress.target, keys=plan.keys, rows=rows, planned=progress.planned, resumed=resumed,

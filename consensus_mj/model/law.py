@@ -54,6 +54,8 @@ from typing import Any
 import numpy as np
 
 from ..core.enums import Intersample, LawKind
+from ..core.errors import UserCodeError
+from ..core.usercode import call_user, one_line
 from .exosystem import expm_and_integral
 
 __all__ = ["LawSpec", "DOBCCoefficients", "CompiledLaw", "LinearMap", "compile_law", "eso_gains", "EXOGENOUS",
@@ -411,27 +413,49 @@ class LinearMap:
 
 
 def _compile_user(spec: LawSpec) -> CompiledLaw:
-    """The map a user's factory declares (its ``linear_map(spec)``), checked for shape and equivariance."""
-    declare = getattr(spec.user, "linear_map", None)
+    """The map a user's factory declares (its ``linear_map(spec)``), checked for type, shape, finiteness and equivariance.
+
+    Raises
+    ------
+    UserCodeError
+        ``linear_map`` raises or exits, or returns what is not a finite :class:`LinearMap` (one line; the
+        pipeline prefixes the scenario file).
+    """
+    what = f"controller.object: {spec.user_name}: linear_map(spec)"
+    declare = call_user(what, getattr, spec.user, "linear_map", None)
     if not callable(declare):
         raise ValueError(f"law 'python' ({spec.user_name}) declares no linear map: it has no compiled form")
-    declared = declare(spec)
-    M = np.array(declared.M, dtype=float)
-    E = len(declared.exogenous)
+    declared = call_user(what, declare, spec)
+    if not isinstance(declared, LinearMap):
+        raise UserCodeError(f"{what} returned an object of type {type(declared).__name__}, expected a consensus_mj.model.law.LinearMap")
+    try:
+        M = np.array(declared.M, dtype=float)
+        exogenous = tuple(str(name) for name in declared.exogenous)
+        init, shift = np.array(declared.init, dtype=float), np.array(declared.shift, dtype=float)
+        velocity_given = None if declared.velocity_state is None else np.array(declared.velocity_state, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise UserCodeError(f"{what} returned a LinearMap whose entries are not numbers ({one_line(error)})") from None
+    E = len(exogenous)
     q = M.shape[0] - 3 if M.ndim == 2 else -1
-    if q < 1 or M.shape != (q + 3, q + 2 + E) or not np.all(np.isfinite(M)):
-        raise ValueError(f"{spec.user_name}: linear_map: M must be finite of shape (q + 3, q + 2 + {E}), got {M.shape}")
-    if any(name not in EXOGENOUS for name in declared.exogenous):
-        raise ValueError(f"{spec.user_name}: linear_map: exogenous signals are among {EXOGENOUS}, got {declared.exogenous}")
-    init, shift = np.array(declared.init, dtype=float), np.array(declared.shift, dtype=float)
-    if init.shape != (q,) or shift.shape != (q,):
-        raise ValueError(f"{spec.user_name}: linear_map: init and shift must have {q} entries")
+    if q < 1 or M.shape != (q + 3, q + 2 + E):
+        raise UserCodeError(f"{what}: M must be of shape (q + 3, q + 2 + {E}), got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise UserCodeError(f"{what}: M must be finite, got {int(np.sum(~np.isfinite(M)))} inf or NaN entries")
+    if any(name not in EXOGENOUS for name in exogenous):
+        raise UserCodeError(f"{what}: exogenous signals are among {EXOGENOUS}, got {exogenous}")
+    if init.shape != (q,) or shift.shape != (q,) or not (np.all(np.isfinite(init)) and np.all(np.isfinite(shift))):
+        raise UserCodeError(f"{what}: init and shift must be {q} finite numbers each")
     co = _coefficients(replace(spec, kind=LawKind.LAW7))
-    velocity = np.eye(q)[0] if declared.velocity_state is None else np.array(declared.velocity_state, dtype=float)
-    _check_shift(M, shift, q)
+    velocity = np.eye(q)[0] if velocity_given is None else velocity_given
+    if velocity.shape != (q,) or not np.all(np.isfinite(velocity)):
+        raise UserCodeError(f"{what}: velocity_state must be {q} finite numbers")
+    try:
+        _check_shift(M, shift, q)
+    except ValueError as error:
+        raise UserCodeError(f"{what}: {one_line(error)}") from None
     for array in (M, init, velocity, shift):
         array.setflags(write=False)
-    return CompiledLaw(spec=spec, M=M, init=init, exogenous=tuple(declared.exogenous),
+    return CompiledLaw(spec=spec, M=M, init=init, exogenous=exogenous,
                        state_names=tuple(f"s{j + 1}" for j in range(q)), coefficients=co, velocity_state=velocity,
                        shift=shift)
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..control.protocol import Controller
 from ..core.enums import EventKind, RunStatus
-from ..core.errors import Interrupted
+from ..core.errors import ConsensusError, Interrupted
 from ..plants.base import Plant
 from .events import Event
 from .metrics import MetricsAccumulator
@@ -44,6 +44,7 @@ class LoopOutput:
     samples: int  # control samples completely taken
     wall_time_s: float
     saturation: "SaturationCounter | None" = None  # None: the plant reports no actuator limits
+    failure: Exception | None = None  # what ended a run of status ERROR (a UserCodeError: the user's law)
 
 
 class SampleBuffer:
@@ -227,8 +228,9 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
         state.status, state.interrupted_by = RunStatus.INTERRUPTED, stop.signal_name
         events.append(Event(float(t[max(state.done - 1, 0)]), EventKind.INTERRUPTED, f"interrupted by {stop.signal_name}"))
     except Exception as error:  # noqa: BLE001 - keep what was simulated, report the cause
-        state.status = RunStatus.ERROR
-        events.append(Event(float(t[max(state.done - 1, 0)]), EventKind.ERROR, f"error: {type(error).__name__}: {error}"))
+        state.status, state.failure = RunStatus.ERROR, error
+        what = str(error) if isinstance(error, ConsensusError) else f"{type(error).__name__}: {error}"
+        events.append(Event(float(t[state.sample]), EventKind.ERROR, f"error: {what}"))  # the sample it failed at
     wall = time.perf_counter() - started
     if state.done > buffer.start:  # (a cut never reaches behind a flush: flushing follows a check)
         buffer.flush(state.done - buffer.start, final=True)
@@ -236,7 +238,8 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
         progress(state.done)
     index, arrays = buffer.result()
     return LoopOutput(index=index, arrays=arrays, metrics=metrics, status=state.status, events=events,
-                      interrupted_by=state.interrupted_by, samples=state.done, wall_time_s=wall, saturation=saturation)
+                      interrupted_by=state.interrupted_by, samples=state.done, wall_time_s=wall, saturation=saturation,
+                      failure=state.failure)
 
 
 @dataclass
@@ -246,6 +249,8 @@ class _LoopState:
     interrupted_by: str | None = None
     checked: int = 0  # samples vouched for by the divergence and warning checks
     done: int = 0  # samples completely taken
+    sample: int = 0  # the sample being taken
+    failure: Exception | None = None
     saturation: SaturationCounter | None = None
 
 
@@ -258,7 +263,7 @@ def _steps(controller, plant, buffer: SampleBuffer, guard: DivergenceGuard, stat
     heading = buffer.heading
     saturation = state.saturation
     for k in range(n_steps + 1):
-        j = k - buffer.start
+        state.sample, j = k, k - buffer.start
         if k and modes[k] != modes[k - 1]:
             events.append(Event(float(t[k]), EventKind.SWITCH, f"switch to topology mode {names[modes[k]]!r}"))
         y = positions()

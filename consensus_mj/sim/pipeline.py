@@ -23,7 +23,7 @@ from ..control.network import NetworkController
 from ..control.protocol import Controller
 from ..control.readable import ReadableDOBC
 from ..core.enums import EventKind, LawKind, PlantKind, RunStatus
-from ..core.errors import BadInput
+from ..core.errors import UserCodeError
 from ..core.memo import IdentityMemo
 from ..model.certificate import Certificate
 from ..model.certify import TRANSIENT_WARNING_RATIO
@@ -38,7 +38,7 @@ from .metrics import MetricsAccumulator
 from .proof import compile_loop, gate, law_kind, prove, verdict_text
 from .results import (CompareMetrics, LimitHits, LimitSaturation, LinkCounts, NetworkMetrics, RunMetrics, RunResult,
                       SaturationMetrics, dobc_improvement)
-from .userlaw import check_declared_map
+from .usercode import check_user_law, user_controller
 
 log = logging.getLogger(__name__)
 
@@ -145,10 +145,18 @@ def prepare_setup(setup: Setup, *, law: LawKind, allow_unproven: bool = False, f
     started = time.perf_counter()
     s = setup.scenario
     loop = compile_loop(setup, plant=s.plant.kind, law=law)
+    if law == LawKind.PYTHON and loop.spec.declares_map:
+        try:
+            loop.law  # the user's linear_map, called (and checked) once here
+        except UserCodeError as error:
+            raise UserCodeError(f"{s.source}: {error}") from None
     certificate = prove(setup, loop, full=full, network_scan=network_scan)
     if log.isEnabledFor(logging.DEBUG):  # the verdict's text is not free: a sweep proves thousands of points
         log.debug("proof %.3f s: %s", time.perf_counter() - started, verdict_text(certificate))
     gate(certificate, s, allow_unproven=allow_unproven)
+    if law == LawKind.PYTHON:  # user code: run through its guard before any work (a signal raises here)
+        _CHECKED.get((loop, setup.reference), None,
+                     lambda: check_user_law([loop], [setup.reference], source=s.source, axes=len(s.axes)))
     return Prepared(scenario=s, setup=setup, loop=loop, certificate=certificate, allow_unproven=allow_unproven)
 
 
@@ -166,6 +174,7 @@ def require_observer(prepared: Prepared) -> None:
 # The two costly parts of a batch key, by the identity of the (frozen) objects they describe:
 # a sweep's points share their plant table and their mode sequence.
 _PLANT_KEYS: IdentityMemo[tuple] = IdentityMemo()
+_CHECKED: IdentityMemo[None] = IdentityMemo()  # user laws checked, by (loop, reference)
 _MODE_DIGESTS: IdentityMemo[bytes] = IdentityMemo()
 
 
@@ -232,12 +241,17 @@ def make_plant(batch: Prepared | Sequence[Prepared]) -> Plant:
     return plant
 
 
-def make_controller(batch: Sequence[Prepared], *, readable: bool = False) -> Controller:
-    """The fastest exact implementation of the batch's compiled laws (``readable``: the equation-by-equation one)."""
+def make_controller(batch: Sequence[Prepared], *, readable: bool = False,
+                    should_stop: Callable[[], str | None] | None = None) -> Controller:
+    """The fastest exact implementation of the batch's compiled laws (``readable``: the equation-by-equation one).
+
+    A user's law (``"python"``) runs guarded (:mod:`consensus_mj.sim.usercode`; ``should_stop`` polled before each call).
+    """
     loops = [p.loop for p in batch]
     references = [p.setup.reference for p in batch]
     if loops[0].spec.kind == LawKind.PYTHON:
-        return _user_controller(batch)
+        s = batch[0].scenario
+        return user_controller(loops, references, source=s.source, axes=len(s.axes), should_stop=should_stop)
     if any(loop.network.active for loop in loops):  # the delivered consensus term is an explicit input
         if readable:
             raise ValueError("the readable controller runs without network impairments")
@@ -247,29 +261,6 @@ def make_controller(batch: Sequence[Prepared], *, readable: bool = False) -> Con
     if loops[0].n_agents <= DENSE_MAX_AGENTS:
         return DenseController(loops, references)
     return StructuredController(loops, references)
-
-
-def _user_controller(batch: Sequence[Prepared]) -> Controller:
-    """A ``"python"`` law's controller: the user's factory; one that declares a map is checked to execute it."""
-    loops, references = [p.loop for p in batch], [p.setup.reference for p in batch]
-    spec, what = loops[0].spec, batch[0].scenario.source
-    factory = spec.user
-
-    def make() -> Controller:
-        try:
-            controller = factory(loops, references)
-        except Exception as error:  # noqa: BLE001 - user code
-            raise BadInput(f"{what}: controller.object: {spec.user_name}(loops, references) failed "
-                           f"({type(error).__name__}: {' '.join(str(error).split())})") from None
-        if not isinstance(controller, Controller):
-            raise BadInput(f"{what}: controller.object: {spec.user_name} returned a {type(controller).__name__}, "
-                           "which does not implement the Controller protocol")
-        return controller
-
-    if spec.declares_map:
-        builtin = DenseController if loops[0].n_agents <= DENSE_MAX_AGENTS else StructuredController
-        check_declared_map(make, builtin(loops, references), modes=[int(m) for m in loops[0].modes[:12]], what=what)
-    return make()
 
 
 def _start_events(prepared: Prepared) -> list[Event]:
@@ -314,7 +305,7 @@ def execute_batch(batch: Sequence[Prepared], *, plant: Plant | None = None, read
         raise ValueError("a batch holds runs of one structure (batch_key)")
     s = batch[0].scenario
     plant = plant if plant is not None else make_plant(batch)
-    controller = make_controller(batch, readable=readable_controller)
+    controller = make_controller(batch, readable=readable_controller, should_stop=should_stop)
     x_ref = np.ascontiguousarray(_x_ref(batch))
     accumulator = MetricsAccumulator(controller.batch_shape, transient=[p.scenario.transient for p in batch],
                                      tolerance=[p.scenario.metrics.settling_tolerance for p in batch], axes=tuple(s.axes))
@@ -407,7 +398,7 @@ def _result(p: Prepared, b: int, out, x_ref: np.ndarray, plant: Plant, size: int
     return RunResult(t=t, x=arrays["x"], x_ref=x_ref[out.index, b], v=arrays["v"], u=arrays["u"], d=arrays["d"],
                      d_hat=arrays["d_hat"], mode=np.asarray(p.loop.modes)[out.index], status=out.status, metrics=metrics,
                      interrupted_by=out.interrupted_by, heading=arrays.get("heading"), events=events,
-                     limit_hits=limit_hits(out, b, h=h))
+                     limit_hits=limit_hits(out, b, h=h), failure=out.failure)
 
 
 def execute(prepared: Prepared, **options) -> RunResult:

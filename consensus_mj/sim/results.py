@@ -241,6 +241,7 @@ class RunResult:
     status : RunStatus
     interrupted_by : "SIGINT" / "SIGTERM" when interrupted
     metrics : RunMetrics
+    failure : the exception that ended a run of status ``error`` (None otherwise)
     """
 
     t: np.ndarray
@@ -257,6 +258,7 @@ class RunResult:
     heading: np.ndarray | None = None
     events: list[Event] = field(default_factory=list)
     limit_hits: LimitHits | None = None  # None: the plant has no actuator limits
+    failure: Exception | None = None  # what ended a run of status error (UserCodeError: the user's law; exit 2)
 
     @property
     def dobc(self) -> bool:

@@ -48,7 +48,7 @@ from typing import Any, Protocol
 
 from ..control.compiled import DENSE_MAX_AGENTS
 from ..core.enums import LawKind, PlantKind, RunStatus
-from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment, WorkerLost
+from ..core.errors import missing_package, BadInput, Interrupted, MissingEnvironment, UserCodeError, WorkerLost
 from ..spec.points import SweepPlan, SweepPoint, point_scenario, value_text
 from ..spec.scenario import ScenarioError
 from ..spec.schema import Scenario, one_line
@@ -541,10 +541,13 @@ def plan_batches(scenario: Scenario, checked: CheckedPlan, *, workers: int, todo
 
 
 def _metrics(results: Sequence[RunResult]) -> list[RunMetrics]:
-    """The runs' metrics; an interrupted run raises :class:`~consensus_mj.core.errors.Interrupted`."""
+    """The runs' metrics; an interrupted run raises :class:`~consensus_mj.core.errors.Interrupted`, a run the user's law
+    ended raises its :class:`~consensus_mj.core.errors.UserCodeError`."""
     for result in results:
         if result.status == RunStatus.INTERRUPTED:
             raise Interrupted(result.interrupted_by or "SIGINT")
+        if isinstance(result.failure, UserCodeError):  # the user's law failed: the sweep stops (exit 2), not a row
+            raise result.failure
     return [result.metrics for result in results]
 
 
