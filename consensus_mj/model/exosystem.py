@@ -12,7 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-__all__ = ["Exosystem", "expm_and_integral", "obsv"]
+__all__ = ["Exosystem", "expm_and_integral", "obsv", "growing_mode", "NEUTRAL_TOLERANCE"]
+
+NEUTRAL_TOLERANCE = 1e-9  # |Re(lambda)| at most this times max(1, ||W||) is on the imaginary axis
 
 
 def expm_and_integral(M: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -47,6 +49,38 @@ def obsv(W: np.ndarray, C: np.ndarray) -> np.ndarray:
     for _ in range(W.shape[0] - 1):
         rows.append(rows[-1] @ W)
     return np.vstack(rows)
+
+
+def growing_mode(W: np.ndarray) -> str | None:
+    """Why ``xi' = W xi`` is not neutrally stable (None when it is): a growing or a defective imaginary-axis mode.
+
+    The paper's exosystem (4) is neutrally stable: every eigenvalue of ``W`` has
+    a real part <= 0 (within :data:`NEUTRAL_TOLERANCE` of ``||W||``) and those
+    on the imaginary axis are semisimple (no Jordan block: ``[[0, 1], [0, 0]]``
+    is a ramp). Eigenvalues within ``1e-6 ||W||`` of each other count as one
+    repeated eigenvalue.
+    """
+    W = np.asarray(W, dtype=float)
+    m = W.shape[0]
+    scale = max(1.0, float(np.linalg.norm(W, 2)))
+    values = np.linalg.eigvals(W)
+    worst = values[int(np.argmax(values.real))]
+    if worst.real > NEUTRAL_TOLERANCE * scale:
+        return (f"eigenvalue {complex(worst):.4g} has a positive real part: the disturbance grows like "
+                f"exp({worst.real:.3g} t), but the paper's exosystem (4) is neutrally stable")
+    for value in values[np.abs(values.real) <= NEUTRAL_TOLERANCE * scale]:
+        repeated = int(np.sum(np.abs(values - value) <= 1e-6 * scale))
+        if repeated < 2:
+            continue
+        if abs(value.imag) <= 1e-6 * scale:  # a real eigenvalue (0): W - lambda I loses `repeated` ranks
+            shifted, needed, size = W - value.real * np.eye(m), repeated, scale
+        else:  # a complex pair: its real quadratic (W - lambda)(W - conj lambda) loses two ranks per copy
+            shifted, needed, size = W @ W - 2 * value.real * W + abs(value) ** 2 * np.eye(m), 2 * repeated, scale ** 2
+        nullity = int(np.sum(np.linalg.svd(shifted, compute_uv=False) <= 1e-6 * size))
+        if nullity < needed:
+            return (f"eigenvalue {complex(value):.4g} on the imaginary axis is repeated without as many modes (a Jordan "
+                    "block: the disturbance grows like a polynomial in t), but the paper's exosystem (4) is neutrally stable")
+    return None
 
 
 @dataclass(frozen=True)

@@ -108,10 +108,11 @@ class SampleBuffer:
 class DivergenceGuard:
     """Finds the first sample at which any team's tracking error is beyond ``limit`` or not finite."""
 
-    def __init__(self, *, limit: float, t: np.ndarray, x_ref: np.ndarray) -> None:
+    def __init__(self, *, limit: float, t: np.ndarray, x_ref: np.ndarray, envelope=None) -> None:
         self.limit, self.t, self.x_ref = limit, t, x_ref
+        self.envelope = envelope if envelope is not None and envelope.active else None  # sim.envelope.TrackingEnvelope
 
-    def check(self, x: np.ndarray, first: int) -> tuple[int, Event] | None:
+    def check(self, x: np.ndarray, first: int, d: np.ndarray | None = None) -> tuple[int, Event] | None:
         """Check samples ``first, first + 1, ...`` with positions ``x`` (k, B, n, A).
 
         Returns
@@ -123,7 +124,7 @@ class DivergenceGuard:
         worst = np.max(np.abs(error.reshape(len(error), -1)), axis=1)
         bad = np.flatnonzero(~(worst <= self.limit))  # NaN compares False: caught too
         if bad.size == 0:
-            return None
+            return self.envelope.check(x, d, first) if self.envelope is not None and d is not None else None
         at = first + int(bad[0])
         if np.isfinite(worst[bad[0]]):
             text = f"diverged: tracking error {worst[bad[0]]:.3g} m exceeds metrics.divergence_limit = {self.limit} m"
@@ -180,7 +181,7 @@ class Schedule:
 
 
 def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref: np.ndarray, metrics: MetricsAccumulator,
-             stride: int = 1, divergence_limit: float, events: list[Event] | None = None,
+             stride: int = 1, divergence_limit: float, events: list[Event] | None = None, envelope=None,
              progress: Callable[[int], None] | None = None, should_stop: Callable[[], str | None] | None = None) -> LoopOutput:
     """Run ``controller`` on ``plant`` for ``len(schedule.modes) - 1`` hold intervals.
 
@@ -195,6 +196,8 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
         Each team's reference position at each sample.
     events : list of Event, optional
         Events to start with.
+    envelope : TrackingEnvelope, optional
+        Also cut a team beyond its certificate's envelope (:mod:`consensus_mj.sim.envelope`).
     progress : callable, optional
         Called with the number of samples done after each block.
     should_stop : callable, optional
@@ -215,7 +218,7 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
     has_heading = plant.headings() is not None
     buffer = SampleBuffer(controller, n_samples=n_steps + 1, stride=stride, headings=has_heading, metrics=metrics, t=t,
                           x_ref=x_ref)
-    guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref)
+    guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref, envelope=envelope)
     events = list(events or [])
     events.append(Event(0.0, EventKind.START, f"start in topology mode {schedule.names[modes[0]]!r}"))
     limits = getattr(plant, "actuator_limits", None)
@@ -301,7 +304,7 @@ def _check(plant, buffer: SampleBuffer, guard: DivergenceGuard, state: _LoopStat
         events.append(Event(float(t[state.checked - 1]) if state.checked else 0.0, EventKind.DIVERGED, f"diverged: {warning}"))
         return True
     lo = state.checked - buffer.start
-    cut = guard.check(buffer.x[lo : j + 1], state.checked)
+    cut = guard.check(buffer.x[lo : j + 1], state.checked, buffer.d[lo : j + 1])
     if cut is not None:
         state.status, (state.done, event) = RunStatus.DIVERGED, cut
         events.append(event)

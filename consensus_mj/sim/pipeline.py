@@ -32,6 +32,7 @@ from ..plants.base import Plant, Teams
 from ..spec.scenario import ScenarioError, load_scenario
 from ..spec.schema import Scenario
 from ..spec.setup import Setup, realize
+from .envelope import TrackingEnvelope, envelope_terms
 from .events import Event
 from .loop import Schedule, run_loop
 from .metrics import MetricsAccumulator
@@ -312,8 +313,12 @@ def execute_batch(batch: Sequence[Prepared], *, plant: Plant | None = None, read
     schedule = Schedule(modes=batch[0].loop.modes, names=tuple(g.name for g in batch[0].setup.graphs),
                         control_period=float(s.controller.control_period))
     stride = s.record_stride if store else s.n_control_steps() + 1
+    h = float(s.controller.control_period)
+    envelope = TrackingEnvelope([envelope_terms(p.certificate, h=h, impaired=p.loop.network.active) for p in batch],
+                                t=np.arange(s.n_control_steps() + 1) * h, x_ref=x_ref)
     out = run_loop(controller, plant, schedule=schedule, x_ref=x_ref, metrics=accumulator, stride=stride,
-                   divergence_limit=s.metrics.divergence_limit, progress=progress, should_stop=should_stop)
+                   divergence_limit=s.metrics.divergence_limit, progress=progress, should_stop=should_stop,
+                   envelope=envelope)
     log.debug("loop %.3f s, status %s", out.wall_time_s, out.status.value)
     counts = controller.counts() if isinstance(controller, NetworkController) else [None] * len(batch)
     return [_result(p, b, out, x_ref, plant, len(batch), counts[b]) for b, p in enumerate(batch)]

@@ -159,6 +159,11 @@ def _check_disturbance(s: "Scenario", n: int, axes: tuple[str, ...]) -> None:
     C = dist.C if dist.C is not None else _readonly(np.eye(m)[0])
     if C.shape != (m,):
         fail("disturbance.C", f"expected {m} entries to match W ({m}x{m}), got {C.shape[0]}")
+    from ..model.exosystem import growing_mode  # scipy: imported when a scenario is checked, not with the package
+
+    growing = growing_mode(W)
+    if growing is not None:
+        fail("disturbance.W", growing)
     A = len(axes)
     xi0 = np.zeros((n, A, m))
     value = dist.xi0
@@ -194,6 +199,11 @@ def _observer_model(s: "Scenario") -> tuple[np.ndarray, np.ndarray, str, str]:
     m = W.shape[0]
     if m > MAX_ORDER:
         fail("observer.W", f"expected an exosystem order m <= {MAX_ORDER}, got {m}")
+    from ..model.exosystem import growing_mode
+
+    growing = growing_mode(W) if obs.W is not None else None  # (the disturbance's W is checked with it)
+    if growing is not None:
+        fail("observer.W", growing)
     if obs.C is not None:
         C, c_key = obs.C, "observer.C"
     elif obs.W is None or m == d.W.shape[0]:
@@ -207,7 +217,7 @@ def _observer_model(s: "Scenario") -> tuple[np.ndarray, np.ndarray, str, str]:
 
 def _check_observer(s: "Scenario") -> None:
     obs = s.observer
-    W, C, _, c_key = _observer_model(s)
+    W, C, w_key, c_key = _observer_model(s)
     m = W.shape[0]
     needed = obs.enabled and s.controller.law == LawKind.DOBC  # the only law that runs observer (21)
     if obs.K is not None and obs.poles is not None:
@@ -225,7 +235,9 @@ def _check_observer(s: "Scenario") -> None:
     else:
         K = _readonly(np.zeros(m))
     if needed and not analysis.is_observable(W, C):
-        fail(c_key, "(W, C) is not observable: the observer (21) cannot converge")
+        # Name the key the user gave: an all-zero observer.W is not disturbance.C's fault.
+        key, other = (w_key, c_key) if obs.W is not None else (c_key, w_key)
+        fail(key, f"({w_key}, {c_key}) is not observable: the observer (21) cannot converge (with {other} as given)")
     _settle(s, "observer", obs.model_copy(update={"K": K, "W": _readonly(W), "C": _readonly(C)}))
     if s.controller.law == LawKind.PYTHON and s.controller.object is None:
         fail("controller.object", "missing (law 'python' needs 'module:factory', the factory of your Controller)")
