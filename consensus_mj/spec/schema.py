@@ -839,6 +839,10 @@ class Sweep(_Table):
         return {k: tuple(v) for k, v in value.items()}
 
 
+# Keys a scorecard variant may not set: they choose the law its row is labelled with.
+ROW_LAW_KEYS = ("controller.law", "controller.object", "observer.enabled")
+
+
 class Scorecard(_Table):
     """``[scorecard]``: what ``consensus-mj scorecard`` runs (each law against each named disturbance, the same seeds)."""
 
@@ -856,7 +860,21 @@ class Scorecard(_Table):
                     "{ \"observer.W\" = [[0, 2.4], [-2.4, 0]] }); they add to, or replace, the derived ones "
                     "(exosystem, mismatch, turbulence, gust: docs/robustness.md)")
 
-    _lists = field_validator("laws", "disturbances", mode="before")(classmethod(lambda cls, v: _tuple(v)))
+    _lists = field_validator("disturbances", mode="before")(classmethod(lambda cls, v: _tuple(v)))
+
+    @field_validator("laws", mode="before")
+    @classmethod
+    def _law_names(cls, value: Any) -> Any:
+        """Law names as controller.law takes them (a tuple field's strings are not coerced to the enumeration)."""
+        if not isinstance(value, (list, tuple)):
+            return value
+        names = [k.value for k in LawKind]
+        for i, v in enumerate(value):
+            if not isinstance(v, str) or v not in names:
+                fail(f"[{i}]", f"expected a law among {', '.join(names)}, got {describe(v)}")
+        if len(set(value)) != len(value):
+            fail("", f"expected distinct laws, got {list(value)}")
+        return tuple(LawKind(v) for v in value)
 
     @field_validator("variants", mode="before")
     @classmethod
@@ -871,6 +889,9 @@ class Scorecard(_Table):
             for key in table:
                 if not re.fullmatch(KEY_PATTERN, key) or key.split(".")[0] in ("seed", "scorecard"):
                     fail(f".{name}.{key}", "expected a key path of the file format such as observer.W (not seed or scorecard)")
+                if key in ROW_LAW_KEYS or key == "controller" or key == "observer":
+                    fail(f".{name}.{key}", "a disturbance may not change the law of its row (controller.law, "
+                                           "controller.object, observer.enabled are the row's: --laws)")
         return value
 
 

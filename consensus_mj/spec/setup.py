@@ -127,9 +127,10 @@ def realize(scenario: Scenario) -> Setup:
 
 
 def _build_winds(s: Scenario, rng: np.random.Generator) -> tuple[Component, ...]:
-    """The ``[[disturbance.extra]]`` components, realized in file order (turbulence draws its modes from ``rng``)."""
-    if not s.disturbance.enabled:
-        return ()
+    """The ``[[disturbance.extra]]`` components, realized in file order (turbulence draws its modes from ``rng``).
+
+    They blow whether or not ``disturbance.enabled``: that switches the exosystem's wind (4) off, not these.
+    """
     out: list[Component] = []
     for c in s.disturbance.extra:
         if isinstance(c, TurbulenceTable):
