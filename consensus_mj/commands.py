@@ -485,7 +485,7 @@ def scorecard(args, signals, argv: list[str]) -> int:
     signals.import_quietly(*PIPELINE)
     from .cli import _error
     from .io.outputs import check_output_path, make_directories, write_text
-    from .io.scorecard import junit_xml, markdown_table, run_scorecard
+    from .io.scorecard import check_junit_path, default_scorecard_dir, junit_xml, markdown_table, run_scorecard
     from .io.signals import signal_exit
     from .spec.scenario import load_scenario
     from .spec.scorecard import scorecard_plan
@@ -495,6 +495,8 @@ def scorecard(args, signals, argv: list[str]) -> int:
             check_output_path(args.junit, what="JUnit report")
         scenario = load_scenario(args.scenario)
         plan = scorecard_plan(scenario, laws=args.laws, disturbances=args.disturbances, seeds=args.seeds, plant=args.plant)
+        if args.junit is not None:
+            check_junit_path(args.junit, args.out if args.out is not None else default_scorecard_dir(scenario))
     bar = _bar(args, len(plan), str(scenario.name), unit="run")
 
     def progress(done: int, planned: int) -> None:

@@ -25,6 +25,7 @@ that never settled counts as infinite.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
@@ -36,23 +37,26 @@ from pathlib import Path
 from typing import Any
 
 from ..core.enums import LawKind, RunStatus
-from ..core.errors import BadInput
+from ..core.errors import BadInput, Interrupted, MissingEnvironment
 from ..sim.pipeline import prepare_setup
 from ..sim.proof import law_kind, refusal_text
 from ..sim.sweep import SweepRow
 from ..spec.scorecard import ScorecardPlan
 from ..spec.schema import Scenario
 from ..spec.setup import realize
-from .outputs import write_text
-from .sweepdir import SweepOutcome, run_sweep
+from .outputs import OutputRefused, write_text
+from .sweepdir import SweepOutcome, claimed_directory, run_sweep
 
 __all__ = ["COLUMNS", "ScorecardRow", "ScorecardOutcome", "run_scorecard", "summarize", "format_csv", "markdown_table",
-           "write_heatmap", "junit_xml", "default_scorecard_dir", "SCORECARD_CSV", "SCORECARD_PNG"]
+           "write_heatmap", "junit_xml", "default_scorecard_dir", "check_junit_path", "SCORECARD_CSV", "SCORECARD_PNG",
+           "OWN_FILES"]
 
 COLUMNS = ("law", "disturbance", "runs", "rms_after_transient_p50", "rms_after_transient_p95", "max_abs_p95",
            "settling_time_p50", "control_energy_p50", "proven")
 SCORECARD_CSV = "scorecard.csv"
 SCORECARD_PNG = "scorecard.png"
+# Every file a scorecard directory holds (its own two, then the sweep's): a JUnit report may be none of them.
+OWN_FILES = (SCORECARD_CSV, SCORECARD_PNG, "runs.csv", "summary.json", "provenance.json", "scenario.toml")
 # Agents per packed simulation: small enough that the costly cells (turbulence is evaluated mode by mode at every
 # agent) are split over the workers instead of landing in one batch (the rounds of equal batches split every
 # structure over the workers too). The paper case's 256 runs on 2 workers: 1 min 7 s at 96, 1 min 11 s at 128,
@@ -84,17 +88,22 @@ class ScorecardOutcome:
     directory: Path
     figure: Path | None
     figure_note: str | None  # why the heat map was not written
+    complete: bool = True  # False: the sweep stopped (signal, lost worker); no table or heat map was written
 
 
 def default_scorecard_dir(scenario: Scenario) -> Path:
     return Path("runs") / f"{scenario.name}-scorecard"
 
 
-def _gate_cells(scenario: Scenario, plan: ScorecardPlan) -> dict[tuple[LawKind, str], str | None]:
-    """Each cell's refusal line (None: proven), from its points' certificates."""
+def _gate_cells(scenario: Scenario, plan: ScorecardPlan,
+                should_stop: Callable[[], str | None] | None = None) -> dict[tuple[LawKind, str], str | None]:
+    """Each cell's refusal line (None: proven), from its points' certificates (``should_stop`` polled per point)."""
     by_cell: dict[tuple[LawKind, str], str | None] = {}
     every_seed = scenario.topology.generate is not None  # random graphs: the certificate depends on the seed
-    for point in plan.points():
+    for point in plan.iter_points():
+        stop = should_stop() if should_stop is not None else None
+        if stop:
+            raise Interrupted(stop)
         cell = (LawKind(point.values[0]), str(point.values[1]))
         if cell in by_cell and (by_cell[cell] is not None or not every_seed):
             continue
@@ -106,6 +115,24 @@ def _gate_cells(scenario: Scenario, plan: ScorecardPlan) -> dict[tuple[LawKind, 
     return by_cell
 
 
+def check_junit_path(junit: Path, target: Path) -> None:
+    """A JUnit report may not be the scorecard's directory or one of the files it writes there (checked before any work).
+
+    Raises
+    ------
+    OutputRefused
+        One line naming ``--junit``.
+    """
+    try:
+        same_dir = junit.resolve().parent == target.resolve()
+        is_target = junit.resolve() == target.resolve()
+    except (OSError, RuntimeError):
+        return  # check_output_path names what is wrong with the path itself
+    if is_target or (same_dir and junit.name in OWN_FILES):
+        raise OutputRefused(f"--junit {junit}: is the scorecard's directory or one of its files "
+                            f"({', '.join(OWN_FILES)}): give another path")
+
+
 def run_scorecard(scenario: Scenario, plan: ScorecardPlan, *, out: Path | None = None, workers: int | None = None,
                   scheduler: str | None = None, resume: bool = False, force: bool = False, allow_unproven: bool = False,
                   argv: Sequence[str] | None = None, should_stop: Callable[[], str | None] | None = None,
@@ -113,6 +140,10 @@ def run_scorecard(scenario: Scenario, plan: ScorecardPlan, *, out: Path | None =
                   on_progress: Callable[[int, int], None] | None = None,
                   log: Callable[[str], None] | None = None) -> ScorecardOutcome:
     """Gate the cells, run the sweep, write ``scorecard.csv`` and the heat map (module docstring).
+
+    The table and the heat map are written under the sweep directory's lock, only into a directory the sweep
+    accepted (a foreign or a run directory is refused, as for ``sweep``), and only when every run of the plan is
+    done: an interrupted or stopped scorecard leaves ``runs.csv`` (finish with ``--resume``) and no table.
 
     Raises
     ------
@@ -122,29 +153,40 @@ def run_scorecard(scenario: Scenario, plan: ScorecardPlan, *, out: Path | None =
         As :func:`~consensus_mj.io.sweepdir.run_sweep`.
     """
     target = Path(out) if out is not None else default_scorecard_dir(scenario)
-    refusals = _gate_cells(scenario, plan)
+    with (interruptible or contextlib.nullcontext)():
+        refusals = _gate_cells(scenario, plan, should_stop)
     runnable = [cell for cell in plan.cells if allow_unproven or refusals[cell] is None]
     if log is not None:
         for cell in plan.cells:
             if refusals[cell] is not None and cell not in runnable:
                 log(f"  not run: {cell[0].value} / {cell[1]}: {refusals[cell]}")
+    title = f"{scenario.name}: rms tracking error after the transient (p50 over seeds)"
+    written: dict[str, Any] = {}
+
+    def finish(outcome: SweepOutcome | None) -> None:
+        """Under the lock: the table and the heat map of a complete plan."""
+        if outcome is not None and (outcome.interrupted_by or outcome.worker_lost):
+            return
+        rows = summarize(plan, outcome.rows if outcome is not None else (), refusals)
+        write_text(target / SCORECARD_CSV, format_csv(rows))
+        written.update(rows=rows, figure=target / SCORECARD_PNG, note=None)
+        try:
+            write_heatmap(target / SCORECARD_PNG, rows, title=title)
+        except (BadInput, MissingEnvironment) as error:  # matplotlib missing: the table stands without its figure
+            written.update(figure=None, note=str(error))
+
     outcome = None
     if runnable:
         outcome = run_sweep(scenario, plan.with_cells(runnable), out=target, workers=workers, scheduler=scheduler,
                             resume=resume, force=force, allow_unproven=allow_unproven, argv=argv,
                             should_stop=should_stop, interruptible=interruptible, on_progress=on_progress, log=log,
-                            agents_per_batch=SCORECARD_AGENTS_PER_BATCH)
+                            agents_per_batch=SCORECARD_AGENTS_PER_BATCH, owned=OWN_FILES[:2], on_done=finish)
     else:
-        target.mkdir(parents=True, exist_ok=True)
-    rows = summarize(plan, outcome.rows if outcome is not None else (), refusals)
-    write_text(target / SCORECARD_CSV, format_csv(rows))
-    figure: Path | None = target / SCORECARD_PNG
-    note: str | None = None
-    try:
-        write_heatmap(target / SCORECARD_PNG, rows, title=f"{scenario.name}: rms tracking error after the transient (p50 over seeds)")
-    except BadInput as error:  # matplotlib missing (MissingEnvironment is a BadInput)
-        figure, note = None, str(error)
-    return ScorecardOutcome(rows=rows, sweep=outcome, directory=target, figure=figure, figure_note=note)
+        with claimed_directory(target, resume=resume, force=force):
+            finish(None)
+    rows = written.get("rows", summarize(plan, outcome.rows if outcome is not None else (), refusals))
+    return ScorecardOutcome(rows=rows, sweep=outcome, directory=target, figure=written.get("figure"),
+                            figure_note=written.get("note"), complete="rows" in written)
 
 
 # ---------------------------------------------------------------- summary ---

@@ -32,7 +32,7 @@ import logging
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +51,7 @@ from .provenance import provenance
 from .rundir import lock_directory
 from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary
 
-__all__ = ["SweepRefused", "SweepOutcome", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
+__all__ = ["SweepRefused", "SweepOutcome", "claimed_directory", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
            "RUNS_CSV", "SUMMARY_JSON"]
 
 _logger = logging.getLogger(__name__)
@@ -142,12 +142,29 @@ def _refuse_target(target: Path, *, resume: bool, force: bool) -> None:
         raise SweepRefused(f"{target}: is a symlink: refusing to write a sweep there (give the directory it points to)")
     if target.exists() and not target.is_dir():
         raise SweepRefused(f"{target}: exists and is not a directory")
+    for ancestor in target.parents:  # FILE/sub: refused here, not as a write fault once the work is done
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise SweepRefused(f"{target}: {ancestor} is not a directory")
+            break
     if (target / RUNS_CSV).exists() and not (resume or force):
         raise SweepRefused(f"{target}: a sweep is there already (pass --resume to finish it, --force to replace it, "
                            "or --out DIR)")
     if not force and _foreign(target):  # --resume too: there is no sweep there to resume
         raise SweepRefused(f"{target}: exists and is not a sweep directory (pass --force to write the sweep's files "
                            "into it, or --out DIR)")
+
+
+@contextlib.contextmanager
+def claimed_directory(target: Path, *, resume: bool, force: bool) -> Iterator[Path]:
+    """``target`` checked as a sweep's directory would be, created and locked (for a caller that runs no sweep)."""
+    _refuse_target(target, resume=resume, force=force)
+    _make_directory(target)
+    lock = lock_directory(target, writer="sweep")
+    try:
+        yield target
+    finally:
+        os.close(lock)
 
 
 def _foreign(target: Path) -> bool:
@@ -176,9 +193,9 @@ def _make_directory(target: Path) -> None:
         raise WriteFault(f"{target}: cannot create output directory ({error.strerror or error})") from None
 
 
-def _clear(target: Path) -> None:
+def _clear(target: Path, names: Sequence[str] = (RUNS_CSV, SUMMARY_JSON)) -> None:
     """``force``: remove the files of an earlier sweep (rows and summary) before the first new row is written."""
-    for name in (RUNS_CSV, SUMMARY_JSON):
+    for name in names:
         try:
             (target / name).unlink(missing_ok=True)
         except OSError as error:
@@ -266,7 +283,8 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
               interruptible: Callable[[], AbstractContextManager[Any]] | None = None,
               on_progress: Callable[[int, int], None] | None = None,
               on_check: Callable[[int, int], None] | None = None,
-              log: Callable[[str], None] | None = None) -> SweepOutcome:
+              log: Callable[[str], None] | None = None, owned: Sequence[str] = (),
+              on_done: Callable[[SweepOutcome], None] | None = None) -> SweepOutcome:
     """Run the sweep ``plan`` of ``scenario`` into a sweep directory (module docstring).
 
     Parameters
@@ -305,6 +323,11 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
         ``on_check(points checked, planned)`` while the plan is validated (before anything is written).
     log : callable, optional
         Receives one-line notes (what runs where).
+    owned : sequence of str
+        Names of the caller's own files in the directory (the scorecard's): removed with the sweep's rows when the
+        sweep starts, so that none is left from an earlier sweep beside new rows.
+    on_done : callable, optional
+        Called with the outcome while the directory is still locked (the caller writes its own files there).
 
     Raises
     ------
@@ -326,12 +349,15 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
                                              on_check=on_check)
     options = _Options(resume=resume, force=force, compare=compare, allow_unproven=allow_unproven, argv=argv,
                        agents_per_batch=agents_per_batch if agents_per_batch is not None else sweep_module.AGENTS_PER_BATCH,
-                       scheduler=scheduler)
+                       scheduler=scheduler, owned=tuple(owned))
     try:
         lock = lock_directory(target, writer="sweep")  # rundir.lock_name: the lock a run takes too
         try:
-            return _sweep_locked(target, scenario, checked, executor, options, started=started,
-                                 on_progress=on_progress, log=log)
+            outcome = _sweep_locked(target, scenario, checked, executor, options, started=started,
+                                    on_progress=on_progress, log=log)
+            if on_done is not None:
+                on_done(outcome)
+            return outcome
         finally:
             os.close(lock)
     finally:
@@ -369,6 +395,7 @@ class _Options:
     argv: Sequence[str] | None
     agents_per_batch: int
     scheduler: str | None
+    owned: tuple[str, ...] = ()
 
 
 def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, executor: Executor, options: _Options, *,
@@ -377,7 +404,7 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
     plan = checked.plan
     progress, info = _open_directory(target, scenario, plan, len(checked), resume=options.resume, force=options.force,
                                      compare=options.compare, allow_unproven=options.allow_unproven, argv=options.argv,
-                                     on_progress=on_progress)
+                                     on_progress=on_progress, owned=options.owned)
     kept = set(progress.rows)
     if log is not None:
         log(f"{scenario.name}: sweeping {len(checked)} run(s) ({len(checked) - len(kept)} to do) on "
@@ -402,7 +429,8 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
 
 def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: int, *,
                     resume: bool, force: bool, compare: bool, allow_unproven: bool, argv: Sequence[str] | None,
-                    on_progress: Callable[[int, int], None] | None) -> tuple[_Progress, dict[str, Any]]:
+                    on_progress: Callable[[int, int], None] | None,
+                    owned: tuple[str, ...] = ()) -> tuple[_Progress, dict[str, Any]]:
     """Under the lock: check the target again, keep the rows of a resumed sweep, write the sweep's first files.
 
     Returns
@@ -418,6 +446,7 @@ def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: 
     kept, outside = _resumed_rows(target, plan, identity, compare=compare) if resume else ({}, ())
     if force:
         _clear(target)
+    _clear(target, owned)  # the caller's files of an earlier sweep: written again when this one completes
     info = provenance(argv=list(argv) if argv is not None else None,
                       overrides={**plan.describe(), "compare": compare, "allow_unproven": allow_unproven})
     write_bytes(target / SCENARIO_TOML, scenario.source_bytes)

@@ -40,6 +40,7 @@ from .schema import Scenario, UniformTable, one_line
 __all__ = ["DERIVED", "MISMATCH", "derived_variants", "variants_of", "ScorecardPlan", "scorecard_plan", "exosystem_rms"]
 
 DERIVED = ("exosystem", "mismatch", "turbulence", "gust")
+MAX_SCORECARD_RUNS = 100_000  # cells x seeds: each cell is gated before anything runs
 MISMATCH = 1.2  # the observer's frequencies in the "mismatch" variant, relative to the true ones
 
 
@@ -206,7 +207,11 @@ def scorecard_plan(scenario: Scenario, *, laws: str | None = None, disturbances:
             kind = PlantKind(plant)
         except ValueError:
             raise ScenarioError(one_line(f"--plant: expected one of {', '.join(k.value for k in PlantKind)}, got {plant!r}")) from None
-    swept = (SweptKey.of_values("law", [law.value for law in law_list]), SweptKey.of_values("disturbance", list(names)))
     cells = tuple((law, name) for law in law_list for name in names)
+    if len(cells) * len(seed_list) > MAX_SCORECARD_RUNS:
+        flag = "--seeds" if seeds is not None else f"{scenario.source}: scorecard.seeds"
+        raise ScenarioError(one_line(f"{flag}: {len(cells)} cells x {len(seed_list)} seeds is "
+                                     f"{len(cells) * len(seed_list)} runs, at most {MAX_SCORECARD_RUNS} (use sweep)"))
+    swept = (SweptKey.of_values("law", [law.value for law in law_list]), SweptKey.of_values("disturbance", list(names)))
     return ScorecardPlan(seed_list, swept, kind, "--laws/--disturbances", str(seeds_text).strip(), cells,
                          {name: known[name] for name in names})
