@@ -19,6 +19,7 @@ A study, without writing a directory (rows are typed; ``.dataframe()`` needs pan
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -39,6 +40,34 @@ __all__ = [
     "SweepRow", "Certificate", "Scenario", "ScenarioError", "ConsensusError", "BadInput", "MissingEnvironment",
     "WriteFault", "Interrupted", "PlantKind", "Robot", "Intersample", "LawKind", "RunStatus",
 ]
+
+
+def _shown(value: Any) -> str:
+    kind = type(value).__name__
+    return f"{value!r} (of type {kind})" if len(repr(value)) <= 60 else f"a value of type {kind}"
+
+
+def _flag(name: str, value: Any) -> bool:
+    """A boolean keyword: True or False, nothing taken for one (``dobc='no'`` is not True)."""
+    if not isinstance(value, bool):
+        raise BadInput(f"keyword {name}: expected True or False, got {_shown(value)}")
+    return value
+
+
+def _path(name: str, value: Any) -> Path:
+    if isinstance(value, bytes) or not isinstance(value, (str, os.PathLike)):
+        raise BadInput(f"keyword {name}: expected a path, got {_shown(value)}")
+    return Path(value)
+
+
+def _scenario_arg(value: Any) -> None:
+    if isinstance(value, bytes) or not isinstance(value, (Scenario, str, os.PathLike)):
+        raise BadInput(f"keyword scenario: expected a Scenario, a path or a bundled scenario's name, got {_shown(value)}")
+
+
+def _optional(name: str, value: Any, kinds: tuple[type, ...], what: str) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, kinds)):
+        raise BadInput(f"keyword {name}: expected {what} or None, got {_shown(value)}")
 
 
 @dataclass
@@ -72,6 +101,8 @@ class Run(RunResult):
         from .io.provenance import provenance
         from .io.rundir import OutputOptions, RunDirectory, write_run
 
+        run_dir = _path("run_dir", run_dir)
+        force, record = _flag("force", force), _flag("record", record)
         prepared = self._prepared()
         model_xml = getattr(make_plant(prepared), "model_xml", None) if prepared.plant == PlantKind.MUJOCO else None
         with RunDirectory(Path(run_dir), force=force) as rundir:
@@ -83,12 +114,17 @@ class Run(RunResult):
         return Path(run_dir)
 
     def recording(self, path: str | Path) -> Path:
-        """Write the rerun recording of this run to ``path`` (an ``.rrd`` file); returns it."""
-        from .io.outputs import check_output_path
+        """Write the rerun recording of this run to ``path`` (an ``.rrd`` file; missing parents are created); returns it."""
+        from .io.outputs import check_output_path, make_directories
         from .io.recording import write_recording
 
+        path = _path("path", path)
         prepared = self._prepared()
-        check_output_path(Path(path), what="recording")
+        check_output_path(path, what="recording")
+        try:
+            make_directories(path.parent)
+        except OSError as error:
+            raise WriteFault(f"{path.parent}: cannot create directory ({error.strerror or error})") from None
         write_recording(Path(path), prepared, [("", "", self, prepared.certificate)])
         return Path(path)
 
@@ -100,6 +136,8 @@ def _as_run(result: RunResult, prepared: Prepared) -> Run:
 
 def execute(prepared: Prepared, **options: Any) -> Run:
     """Run one prepared scenario (options as :func:`~consensus_mj.sim.pipeline.execute_batch`)."""
+    if not isinstance(prepared, Prepared):
+        raise BadInput(f"keyword prepared: expected a Prepared (consensus_mj.prepare), got {_shown(prepared)}")
     return _as_run(execute_batch([prepared], **options)[0], prepared)
 
 
@@ -126,6 +164,10 @@ def simulate(scenario: Scenario | str | Path, plant: str | None = None, *, allow
         ``t (T,)``, ``x, v, u, d, d_hat (T, n, A)``, ``x_ref (T, A)``, ``mode (T,)``, ``status``,
         ``metrics`` (:class:`RunMetrics`); ``write(dir)`` and ``recording(path)``.
     """
+    _scenario_arg(scenario)
+    _optional("plant", plant, (str,), "a plant kind ('ideal', 'mujoco')")
+    dobc, allow_unproven = _flag("dobc", dobc), _flag("allow_unproven", allow_unproven)
+    readable_controller = _flag("readable_controller", readable_controller)
     prepared = prepare(scenario, plant=plant, seed=seed, duration=duration, dobc=dobc, allow_unproven=allow_unproven)
     return execute(prepared, readable_controller=readable_controller)
 
@@ -170,13 +212,17 @@ def sweep(scenario: Scenario | str | Path, *, seeds: str | Sequence[int] = "", s
         A bad point (one line naming the key), before anything runs.
     """
     from .sim.sweep import make_batches, make_executor, run_batches, validate_points
-    from .spec.points import SweptKey, plan_points
+    from .spec.points import API_FLAGS, SweptKey, plan_points
 
+    _scenario_arg(scenario)
+    compare, allow_unproven = _flag("compare", compare), _flag("allow_unproven", allow_unproven)
+    _optional("plant", plant, (str,), "a plant kind ('ideal', 'mujoco')")
+    _optional("workers", workers, (int,), "an integer >= 1")
+    if workers is not None and workers < 1:
+        raise BadInput(f"keyword workers: expected an integer >= 1 or None, got {workers}")
     base = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     base = apply_overrides(base, duration=duration)
-    seeds_text = seeds if isinstance(seeds, str) else ",".join(str(int(s)) for s in seeds)
-    swept = [SweptKey.of_values(key, list(values)) for key, values in (set or {}).items()]
-    plan = plan_points(seeds_text or str(base.seed), swept, plant=plant)
+    plan = plan_points(_seeds_text(seeds) or str(base.seed), _swept(set, SweptKey), plant=plant, flags=API_FLAGS)
     points = validate_points(base, plan, compare=compare, allow_unproven=allow_unproven)
     executor = make_executor(workers=workers)
     rows: dict[int, SweepRow] = {}
@@ -188,3 +234,28 @@ def sweep(scenario: Scenario | str | Path, *, seeds: str | Sequence[int] = "", s
     if stopped:
         raise Interrupted(stopped)
     return Study(keys=plan.keys, rows=tuple(rows[p.point.index] for p in points))
+
+
+def _seeds_text(seeds: Any) -> str:
+    """``seeds`` of :func:`sweep` as the seed text ``plan_points`` reads."""
+    if isinstance(seeds, str):
+        return seeds
+    if isinstance(seeds, Sequence) and all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        return ",".join(str(s) for s in seeds)
+    raise BadInput(f"keyword seeds: expected a text such as '1-256' or a sequence of integer seeds, got {_shown(seeds)}")
+
+
+def _swept(values: Any, kind: Any) -> list:
+    """``set`` of :func:`sweep` as swept keys (each key a text, its values a list or tuple)."""
+    if values is None:
+        return []
+    if not isinstance(values, Mapping):
+        raise BadInput(f"keyword set: expected a mapping of key paths to lists of values, got {_shown(values)}")
+    out = []
+    for key, listed in values.items():
+        if not isinstance(key, str):
+            raise BadInput(f"keyword set: expected key paths as text, got {_shown(key)}")
+        if not isinstance(listed, (list, tuple)):
+            raise BadInput(f"keyword set: {key}: expected a list of values, got {_shown(listed)}")
+        out.append(kind.of_values(key, list(listed)))
+    return out

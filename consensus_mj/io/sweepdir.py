@@ -289,10 +289,7 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
 
     Parameters
     ----------
-    scenario : Scenario
-        As loaded (its file's bytes become ``scenario.toml``).
-    plan : SweepPlan
-        Seeds, swept keys and the ``--plant`` override.
+    scenario, plan : as loaded (its file's bytes become ``scenario.toml``); seeds, swept keys, ``--plant``
     out : Path, optional
         The directory (default :func:`default_sweep_dir`).
     workers : int, optional
@@ -323,11 +320,8 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
         ``on_check(points checked, planned)`` while the plan is validated (before anything is written).
     log : callable, optional
         Receives one-line notes (what runs where).
-    owned : sequence of str
-        Names of the caller's own files in the directory (the scorecard's): removed with the sweep's rows when the
-        sweep starts, so that none is left from an earlier sweep beside new rows.
-    on_done : callable, optional
-        Called with the outcome while the directory is still locked (the caller writes its own files there).
+    owned, on_done : the caller's own file names (removed when the sweep starts) and a callable given the outcome
+        while the directory is still locked (the caller writes those files there: the scorecard)
 
     Raises
     ------

@@ -26,10 +26,14 @@ from .scenario import ScenarioError
 from .schema import KEY_PATTERN, Scenario, one_line
 
 __all__ = ["SweptKey", "SweepPoint", "SweepPlan", "point_scenario", "parse_seeds", "parse_set", "parse_value", "plan_points",
-           "plan_of_table", "value_text", "MAX_POINTS", "SET_FLAG"]
+           "plan_of_table", "value_text", "MAX_POINTS", "SET_FLAG", "CLI_FLAGS", "API_FLAGS"]
 
 MAX_POINTS = 1_000_000
 SET_FLAG = "--set"  # how a swept value is named in messages when it was typed on the command line
+# How messages name the plan's arguments, by entry point (the command line's flags, the Python API's keywords).
+CLI_FLAGS = {"seeds": "--seeds", "set": SET_FLAG, "plant": "--plant"}
+API_FLAGS = {"seeds": "keyword seeds", "set": "keyword set", "plant": "keyword plant"}
+_FLAGS_BY_ORIGIN = {SET_FLAG: CLI_FLAGS, API_FLAGS["set"]: API_FLAGS}
 
 
 def parse_seeds(text: str, *, flag: str = "--seeds") -> tuple[int, ...]:
@@ -238,12 +242,13 @@ class SweepPlan:
 
     def labels_of(self, point: SweepPoint) -> dict[str, str]:
         """What the user typed for each key a point sets (messages name it): ``--set controller.gamma=0.5``."""
-        labels = {"seed": f"--seeds {point.seed}"}
+        flags = _FLAGS_BY_ORIGIN.get(self.origin, CLI_FLAGS)
+        labels = {"seed": f"{flags['seeds']} {point.seed}"}
         for i, (swept, value) in enumerate(zip(self.swept, point.values)):
             text = swept.texts[point.picks[i]] if i < len(point.picks) else value_text(value)
             labels[swept.key] = f"{self.origin} {swept.key}={text}"
         if self.plant is not None:
-            labels["plant.kind"] = f"--plant {self.plant.value}"
+            labels["plant.kind"] = f"{flags['plant']} {self.plant.value}"
         return labels
 
     def values_of(self, point: SweepPoint) -> dict[str, Any]:
@@ -274,40 +279,45 @@ class SweepPlan:
 
 
 def _check_keys(swept: Sequence[SweptKey], plant: PlantKind | None, origin: str) -> None:
+    flags = _FLAGS_BY_ORIGIN.get(origin, CLI_FLAGS)
     keys = [s.key for s in swept]
     for key in keys:
         if keys.count(key) > 1:
             raise ScenarioError(one_line(f"{origin} {key}: given twice"))
         if key == "seed":
-            raise ScenarioError(one_line(f"{origin} seed: sweep seeds with --seeds"))
+            raise ScenarioError(one_line(f"{origin} seed: sweep seeds with {flags['seeds']}"))
         if key == "plant.kind" and plant is not None:
-            raise ScenarioError(one_line(f"--plant: {origin} plant.kind sweeps the plant already"))
+            raise ScenarioError(one_line(f"{flags['plant']}: {origin} plant.kind sweeps the plant already"))
 
 
-def _plant_kind(plant: str | PlantKind | None) -> PlantKind | None:
+def _plant_kind(plant: str | PlantKind | None, flag: str = "--plant") -> PlantKind | None:
     if plant is None or isinstance(plant, PlantKind):
         return plant
     try:
         return PlantKind(plant)
     except ValueError:
         choices = ", ".join(k.value for k in PlantKind)
-        raise ScenarioError(one_line(f"--plant: expected one of {choices}, got {plant!r}")) from None
+        raise ScenarioError(one_line(f"{flag}: expected one of {choices}, got {plant!r}")) from None
 
 
-def plan_points(seeds: str, sets: Sequence[str | SweptKey] = (), *, plant: str | PlantKind | None = None) -> SweepPlan:
+def plan_points(seeds: str, sets: Sequence[str | SweptKey] = (), *, plant: str | PlantKind | None = None,
+                flags: dict[str, str] | None = None) -> SweepPlan:
     """A :class:`SweepPlan` from ``--seeds`` text, ``--set`` texts (or parsed keys) and ``--plant``.
+
+    ``flags`` names them in messages (default :data:`CLI_FLAGS`; the Python API's is :data:`API_FLAGS`).
 
     Raises
     ------
     ScenarioError
         A bad seed list, ``--set`` argument or plant, a key given twice, or more than :data:`MAX_POINTS` points.
     """
+    flags = flags or CLI_FLAGS
     swept = tuple(parse_set(s) if isinstance(s, str) else s for s in sets)
-    kind = _plant_kind(plant)
-    _check_keys(swept, kind, SET_FLAG)
-    plan = SweepPlan(parse_seeds(seeds), swept, kind, SET_FLAG, str(seeds).strip())
+    kind = _plant_kind(plant, flags["plant"])
+    _check_keys(swept, kind, flags["set"])
+    plan = SweepPlan(parse_seeds(seeds, flag=flags["seeds"]), swept, kind, flags["set"], str(seeds).strip())
     if len(plan) > MAX_POINTS:
-        raise ScenarioError(f"--set: {len(plan)} points is more than {MAX_POINTS}")
+        raise ScenarioError(f"{flags['set']}: {len(plan)} points is more than {MAX_POINTS}")
     return plan
 
 

@@ -163,6 +163,9 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
         oversized (> 16 MiB) file, non-UTF-8 text, invalid TOML or any
         invalid key (one line).
     """
+    if not isinstance(path_or_name, (str, os.PathLike)) or isinstance(path_or_name, bytes):
+        raise ScenarioError(f"load_scenario: expected a path or a bundled scenario's name, got "
+                            f"{type(path_or_name).__name__}", where="load_scenario")
     path = Path(path_or_name)
     if not os.path.lexists(path) and path.suffix == "" and len(path.parts) == 1:
         bundled = bundled_scenario(str(path_or_name))
@@ -171,7 +174,7 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
             raise ScenarioError(f"{path_or_name}: no such file and no bundled scenario of that name "
                                 f"(bundled: {', '.join(names)}; consensus-mj list)", where=str(path_or_name))
         path = bundled
-    source = one_line(path.name)
+    source = one_line(path.name or str(path))  # "." has no name: the path itself names it
     data = read_capped(path, source)
     try:
         text = data.decode("utf-8")

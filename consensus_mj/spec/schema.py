@@ -178,15 +178,26 @@ def _array_schema(ranks: tuple[int, ...], bound: float) -> dict:
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=float, copy=True)
-    array.setflags(write=False)
-    return array
+    """A float copy over an immutable bytes object: read-only for good (``setflags(write=True)`` raises)."""
+    array = np.ascontiguousarray(array, dtype=float)
+    return np.frombuffer(array.tobytes(), dtype=float).reshape(array.shape)
+
+
+def _frozen(value: np.ndarray) -> bool:
+    """One of this module's own arrays (:func:`_readonly`): checked when it was made and unchangeable since."""
+    return not value.flags.writeable and isinstance(value.base, bytes) and value.dtype == np.float64
 
 
 def _to_array(value: Any, ranks: tuple[int, ...], bound: float) -> np.ndarray:
-    """A finite numeric array of one of ``ranks``, entries within ``+-bound`` (read-only)."""
-    if isinstance(value, np.ndarray):  # a settled value copied by model_copy: already checked
-        return value
+    """A finite numeric array of one of ``ranks``, entries within ``+-bound`` (read-only).
+
+    An array of ours (a settled value copied by ``model_copy``) is kept; any other array (the Python API's) is
+    checked like the list it holds.
+    """
+    if isinstance(value, np.ndarray):
+        if _frozen(value):
+            return value
+        value = value.tolist()
     want = " or ".join(f"{r}-D" for r in ranks)
     deepest = max(ranks)
     if not isinstance(value, list):
