@@ -438,8 +438,12 @@ def init(args, signals, argv: list[str]) -> int:
     robot = directory / robot_name if robot_name else None
     for path in [target] + ([robot] if robot is not None else []):
         check_output_path(path)
-        if path.exists() and not args.force:
-            raise BadInput(f"{path}: exists (pass --force to overwrite it)")
+    if target.exists() and not args.force:
+        raise BadInput(f"{target}: exists (pass --force to overwrite it)")
+    bundled = (models_dir() / robot_name).read_bytes() if robot_name else b""
+    # The robot's file is the user's once it is there: an identical copy is no obstacle, an edited one is kept
+    # (even with --force, which is about the scenario file).
+    keep_robot = robot is not None and robot.is_file()
     make_directories(directory)
     if robot_name is None:
         hint = ""
@@ -452,10 +456,14 @@ def init(args, signals, argv: list[str]) -> int:
     note = f"# Copied by consensus-mj init from the bundled {args.name}. It runs as is: consensus-mj run {target.name}\n" + hint
     write_bytes(target, note.encode("utf-8") + scenario.source_bytes)
     written = [target]
+    kept = ""
     if robot is not None and robot_name is not None:
-        write_bytes(robot, (models_dir() / robot_name).read_bytes())
-        written.append(robot)
-    _say(args, f"wrote {', '.join(str(p) for p in written)}; run it with: consensus-mj run {target}")
+        if not keep_robot:
+            write_bytes(robot, bundled)
+            written.append(robot)
+        elif robot.read_bytes() != bundled:
+            kept = f" (kept your edited {robot}: delete it to get the bundled copy)"
+    _say(args, f"wrote {', '.join(str(p) for p in written)}{kept}; run it with: consensus-mj run {target}")
     return _failed_stdout()
 
 

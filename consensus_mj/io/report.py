@@ -43,10 +43,14 @@ def _complex(z: complex) -> str:
     return f"{z.real:.4g}" if abs(z.imag) < 1e-9 else f"{z.real:.4g}{'+' if z.imag > 0 else '-'}{abs(z.imag):.4g}j"
 
 
-def _opt(value: Any, omitted: Any = None, spec: str = ".4g") -> str:
-    """A fact, or why it is missing."""
+def _opt(value: Any, omitted: Any = None, spec: str = ".4g", unit: str = "") -> str:
+    """A fact (with its ``unit``), or why it is missing (no unit: "n/a (...) /s" would read as a quantity)."""
     if value is None:
         return f"n/a ({omitted.value})" if omitted is not None else "n/a"
+    return _fact(value, spec) + unit
+
+
+def _fact(value: Any, spec: str) -> str:
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, GainBound):
@@ -103,11 +107,11 @@ def _sampled(c: Certificate) -> list[str]:
         f"plant: {sd.plant}; schedule: {sd.schedule.value}",
         table(["", "continuous (paper)", "sampled (runs)"], rows, align="<>>"),
         f"sampled spectral radius per mode: {radii}",
-        f"dwell-time certificate (sampled): {_opt(sw.dwell_time_s, sw.dwell_omitted)}"
-        + (f" s; shortest dwell in the run: {sw.min_dwell_in_run_s:g} s" if sw.min_dwell_in_run_s is not None else ""),
+        f"dwell-time certificate (sampled): {_opt(sw.dwell_time_s, sw.dwell_omitted, unit=' s')}"
+        + (f"; shortest dwell in the run: {sw.min_dwell_in_run_s:g} s" if sw.min_dwell_in_run_s is not None else ""),
         f"transient: the largest gain from the initial position errors to any later ones: "
         f"{_opt(sd.transient_peak_gain, sd.transient_omitted)}; per m/s of initial leader-velocity error: "
-        f"{_opt(sd.velocity_peak_gain, sd.transient_omitted)} s"
+        f"{_opt(sd.velocity_peak_gain, sd.transient_omitted, unit=' s')}"
         + (f"; this run's peak error {'(exact)' if sd.prediction_exact else '(bound)'}: {sd.predicted_peak_error:.4g} m "
            f"from {sd.initial_error:.4g} m" if sd.predicted_peak_error is not None else ""),
     ]
@@ -126,7 +130,7 @@ def _network_head(n: NetworkFacts) -> str:
         return "network: no delay, no loss (the loop above)"
     rate = "mean-square growth" if n.mean_square else "growth"
     return (f"network: delay {n.delay_steps} step(s), loss {n.loss_rate:.12g}; {rate} at them: "
-            f"{_opt(n.growth_rate_per_s, n.growth_omitted)} /s")
+            f"{_opt(n.growth_rate_per_s, n.growth_omitted, unit=' /s')}")
 
 
 def _delay_margin(n: NetworkFacts) -> str:

@@ -265,10 +265,11 @@ def _check_extra(s: "Scenario", axes: tuple[str, ...]) -> None:
         direction = c.direction if c.direction is not None else np.eye(A)[0]
         if direction.shape != (A,):
             fail(f"{where}.direction", f"expected {A} entries (one per axis {list(axes)}), got {direction.shape[0]}")
-        norm = float(np.linalg.norm(direction))
-        if not norm > 0:
+        largest = float(np.max(np.abs(direction)))
+        if not largest > 0:
             fail(f"{where}.direction", "expected a direction that is not all zeros")
-        settled.append(c.model_copy(update={"direction": _readonly(direction / norm)}))
+        unit = direction / largest  # scaled first: [1e-200, 1e-200] has a norm below the smallest float
+        settled.append(c.model_copy(update={"direction": _readonly(unit / float(np.linalg.norm(unit)))}))
     if s.disturbance.extra:
         _settle(s, "disturbance", s.disturbance.model_copy(update={"extra": tuple(settled)}))
 

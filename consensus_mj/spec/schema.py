@@ -587,8 +587,8 @@ class TurbulenceTable(_Table):
     model_config = ConfigDict(title="turbulence")
     kind: Literal["turbulence"] = Field(description="'turbulence'")
     intensity: Gain = Field(description="standard deviation of each axis of d [m/s] in (0, 1e6]")
-    length_scale: Gain = Field(description="correlation length L [m] in (0, 1e6]: d at two points r apart is "
-                                           "correlated by exp(-|r| / L)")
+    length_scale: float = Field(ge=1e-3, le=1e6, description="correlation length L [m] in [1e-3, 1e6]: d at two "
+                                "points r apart is correlated by exp(-|r| / L) (shorter: frequencies beyond any float)")
     mean_speed: float = Field(default=0.0, ge=0.0, le=1e6, description="speed [m/s] in [0, 1e6] at which the frozen "
                               "field is advected along direction (an agent at rest sees correlation time L / mean_speed)")
     direction: _DIRECTION = None
@@ -600,7 +600,7 @@ class GustTable(_Table):
     model_config = ConfigDict(title="gust")
     kind: Literal["gust"] = Field(description="'gust'")
     amplitude: Value = Field(description="peak of each gust [m/s], within +-1e6")
-    duration: Gain = Field(description="length of each gust [s] in (0, 1e6]")
+    duration: float = Field(ge=1e-6, le=1e6, description="length of each gust [s] in [1e-6, 1e6]")
     times: tuple[Time, ...] = Field(min_length=1, max_length=MAX_WIND_EVENTS, description="start of each gust [s] in [0, 1e6]",
                                     json_schema_extra={"expect": "an array of start times"})
     direction: _DIRECTION = None
