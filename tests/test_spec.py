@@ -184,7 +184,7 @@ def test_observer_rules():
     refused("K = [-3.0, 1.0]", "K = [-3.0, 1.0]\npoles = [-1.0, -2.0]", r"observer.poles: give either K or poles")
     refused("K = [-3.0, 1.0]", "poles = [-1.0, -1.0]", r"observer.poles: expected distinct poles")
     refused("K = [-3.0, 1.0]", "poles = [[-1.0, 1.0], [-1.0, 2.0]]", r"observer.poles: expected poles closed under complex conjugation")
-    refused("C = [1.0, 0.0]", "C = [0.0, 0.0]", r"disturbance.C: \(W, C\) is not observable")
+    refused("C = [1.0, 0.0]", "C = [0.0, 0.0]", r"disturbance.C: \(disturbance.W, disturbance.C\) is not observable")
     np.testing.assert_allclose(parse("K = [-3.0, 1.0]", "poles = [-1.0, -2.0]").observer.K, [-3.0, 1.0], atol=1e-9)
 
 
