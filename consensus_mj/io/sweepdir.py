@@ -32,7 +32,7 @@ import logging
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import BadInput, WorkerLost, WriteFault
+from ..core.errors import BadInput, UserCodeError, WorkerLost, WriteFault
 from ..sim import sweep as sweep_module
 from ..sim.sweep import CheckedPlan, Executor, SweepRow, check_plan, make_executor, plan_batches, run_batches
 from ..spec.points import SweepPlan, SweepPoint
@@ -51,7 +51,7 @@ from .provenance import provenance
 from .rundir import lock_directory
 from .sweepout import as_written, format_runs_row, read_sweep_rows, runs_csv_header, summary, window_summary
 
-__all__ = ["SweepRefused", "SweepOutcome", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
+__all__ = ["SweepRefused", "SweepOutcome", "claimed_directory", "WorstPoint", "run_sweep", "worst_point", "worst_rank", "default_sweep_dir",
            "RUNS_CSV", "SUMMARY_JSON"]
 
 _logger = logging.getLogger(__name__)
@@ -142,12 +142,29 @@ def _refuse_target(target: Path, *, resume: bool, force: bool) -> None:
         raise SweepRefused(f"{target}: is a symlink: refusing to write a sweep there (give the directory it points to)")
     if target.exists() and not target.is_dir():
         raise SweepRefused(f"{target}: exists and is not a directory")
+    for ancestor in target.parents:  # FILE/sub: refused here, not as a write fault once the work is done
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise SweepRefused(f"{target}: {ancestor} is not a directory")
+            break
     if (target / RUNS_CSV).exists() and not (resume or force):
         raise SweepRefused(f"{target}: a sweep is there already (pass --resume to finish it, --force to replace it, "
                            "or --out DIR)")
     if not force and _foreign(target):  # --resume too: there is no sweep there to resume
         raise SweepRefused(f"{target}: exists and is not a sweep directory (pass --force to write the sweep's files "
                            "into it, or --out DIR)")
+
+
+@contextlib.contextmanager
+def claimed_directory(target: Path, *, resume: bool, force: bool) -> Iterator[Path]:
+    """``target`` checked as a sweep's directory would be, created and locked (for a caller that runs no sweep)."""
+    _refuse_target(target, resume=resume, force=force)
+    _make_directory(target)
+    lock = lock_directory(target, writer="sweep")
+    try:
+        yield target
+    finally:
+        os.close(lock)
 
 
 def _foreign(target: Path) -> bool:
@@ -176,9 +193,9 @@ def _make_directory(target: Path) -> None:
         raise WriteFault(f"{target}: cannot create output directory ({error.strerror or error})") from None
 
 
-def _clear(target: Path) -> None:
+def _clear(target: Path, names: Sequence[str] = (RUNS_CSV, SUMMARY_JSON)) -> None:
     """``force``: remove the files of an earlier sweep (rows and summary) before the first new row is written."""
-    for name in (RUNS_CSV, SUMMARY_JSON):
+    for name in names:
         try:
             (target / name).unlink(missing_ok=True)
         except OSError as error:
@@ -266,15 +283,13 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
               interruptible: Callable[[], AbstractContextManager[Any]] | None = None,
               on_progress: Callable[[int, int], None] | None = None,
               on_check: Callable[[int, int], None] | None = None,
-              log: Callable[[str], None] | None = None) -> SweepOutcome:
+              log: Callable[[str], None] | None = None, owned: Sequence[str] = (),
+              on_done: Callable[[SweepOutcome], None] | None = None) -> SweepOutcome:
     """Run the sweep ``plan`` of ``scenario`` into a sweep directory (module docstring).
 
     Parameters
     ----------
-    scenario : Scenario
-        As loaded (its file's bytes become ``scenario.toml``).
-    plan : SweepPlan
-        Seeds, swept keys and the ``--plant`` override.
+    scenario, plan : as loaded (its file's bytes become ``scenario.toml``); seeds, swept keys, ``--plant``
     out : Path, optional
         The directory (default :func:`default_sweep_dir`).
     workers : int, optional
@@ -305,6 +320,8 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
         ``on_check(points checked, planned)`` while the plan is validated (before anything is written).
     log : callable, optional
         Receives one-line notes (what runs where).
+    owned, on_done : the caller's own file names (removed when the sweep starts) and a callable given the outcome
+        while the directory is still locked (the caller writes those files there: the scorecard)
 
     Raises
     ------
@@ -326,12 +343,15 @@ def run_sweep(scenario: Scenario, plan: SweepPlan, *, out: Path | None = None, w
                                              on_check=on_check)
     options = _Options(resume=resume, force=force, compare=compare, allow_unproven=allow_unproven, argv=argv,
                        agents_per_batch=agents_per_batch if agents_per_batch is not None else sweep_module.AGENTS_PER_BATCH,
-                       scheduler=scheduler)
+                       scheduler=scheduler, owned=tuple(owned))
     try:
         lock = lock_directory(target, writer="sweep")  # rundir.lock_name: the lock a run takes too
         try:
-            return _sweep_locked(target, scenario, checked, executor, options, started=started,
-                                 on_progress=on_progress, log=log)
+            outcome = _sweep_locked(target, scenario, checked, executor, options, started=started,
+                                    on_progress=on_progress, log=log)
+            if on_done is not None:
+                on_done(outcome)
+            return outcome
         finally:
             os.close(lock)
     finally:
@@ -369,6 +389,7 @@ class _Options:
     argv: Sequence[str] | None
     agents_per_batch: int
     scheduler: str | None
+    owned: tuple[str, ...] = ()
 
 
 def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, executor: Executor, options: _Options, *,
@@ -377,7 +398,7 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
     plan = checked.plan
     progress, info = _open_directory(target, scenario, plan, len(checked), resume=options.resume, force=options.force,
                                      compare=options.compare, allow_unproven=options.allow_unproven, argv=options.argv,
-                                     on_progress=on_progress)
+                                     on_progress=on_progress, owned=options.owned)
     kept = set(progress.rows)
     if log is not None:
         log(f"{scenario.name}: sweeping {len(checked)} run(s) ({len(checked) - len(kept)} to do) on "
@@ -392,13 +413,18 @@ def _sweep_locked(target: Path, scenario: Scenario, checked: CheckedPlan, execut
         stopped = run_batches(tasks, executor, on_batch=progress.add)
     except WorkerLost as error:  # the rows of the batches done are in runs.csv: the summary says what is missing
         stopped, lost = None, str(error)
+    except UserCodeError as error:  # the user's law failed in a run: the rows done stay, the sweep stops (exit 2)
+        done = _finish(scenario, plan, progress, info, resumed=resumed, stopped=None, started=started, failed=str(error))
+        raise UserCodeError(f"{error} (sweep stopped: {len(done.rows)} of {done.planned} rows in "
+                            f"{target / 'runs.csv'})") from None
     _logger.info("runs %.2f s (%d runs)", time.perf_counter() - ran, len(progress.rows) - resumed)
     return _finish(scenario, plan, progress, info, resumed=resumed, stopped=stopped, started=started, lost=lost)
 
 
 def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: int, *,
                     resume: bool, force: bool, compare: bool, allow_unproven: bool, argv: Sequence[str] | None,
-                    on_progress: Callable[[int, int], None] | None) -> tuple[_Progress, dict[str, Any]]:
+                    on_progress: Callable[[int, int], None] | None,
+                    owned: tuple[str, ...] = ()) -> tuple[_Progress, dict[str, Any]]:
     """Under the lock: check the target again, keep the rows of a resumed sweep, write the sweep's first files.
 
     Returns
@@ -414,6 +440,7 @@ def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: 
     kept, outside = _resumed_rows(target, plan, identity, compare=compare) if resume else ({}, ())
     if force:
         _clear(target)
+    _clear(target, owned)  # the caller's files of an earlier sweep: written again when this one completes
     info = provenance(argv=list(argv) if argv is not None else None,
                       overrides={**plan.describe(), "compare": compare, "allow_unproven": allow_unproven})
     write_bytes(target / SCENARIO_TOML, scenario.source_bytes)
@@ -424,13 +451,13 @@ def _open_directory(target: Path, scenario: Scenario, plan: SweepPlan, planned: 
 
 
 def _finish(scenario: Scenario, plan: SweepPlan, progress: _Progress, info: dict[str, Any], *, resumed: int,
-            stopped: str | None, started: float, lost: str | None = None) -> SweepOutcome:
+            stopped: str | None, started: float, lost: str | None = None, failed: str | None = None) -> SweepOutcome:
     """Write ``summary.json`` (``runs.csv`` is complete: it was written after each batch); the outcome."""
     rows = progress.ordered()
     data = summary(rows, plan.keys, compare=progress.compare)
     data["window"] = window_summary(rows, window_start(scenario, plan))
     data.update({"scenario": scenario.name, "planned_runs": progress.planned, "complete": len(rows) == progress.planned,
-                 "interrupted_by": stopped, "worker_lost": lost, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
+                 "interrupted_by": stopped, "worker_lost": lost, "user_code_error": failed, "rows_outside_plan": len(progress.outside), "swept_keys": list(plan.keys), "seeds": plan.describe()["seeds"],
                  "plant": info["overrides"].get("plant"), "compare": progress.compare, "provenance": info})
     write_json(progress.target / SUMMARY_JSON, data)
     return SweepOutcome(directory=progress.target, keys=plan.keys, rows=rows, planned=progress.planned, resumed=resumed,

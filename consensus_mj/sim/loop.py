@@ -19,7 +19,7 @@ import numpy as np
 
 from ..control.protocol import Controller
 from ..core.enums import EventKind, RunStatus
-from ..core.errors import Interrupted
+from ..core.errors import ConsensusError, Interrupted
 from ..plants.base import Plant
 from .bodies import BodyGuard
 from .events import Event
@@ -46,6 +46,7 @@ class LoopOutput:
     wall_time_s: float
     saturation: "SaturationCounter | None" = None  # None: the plant reports no actuator limits
     bodies: "BodyGuard | None" = None  # formation, safety filter, clearance and contacts (None: the loop had no body guard)
+    failure: Exception | None = None  # what ended a run of status ERROR (a UserCodeError: the user's law)
 
 
 class SampleBuffer:
@@ -120,10 +121,11 @@ class SampleBuffer:
 class DivergenceGuard:
     """Finds the first sample at which any team's tracking error is beyond ``limit`` or not finite."""
 
-    def __init__(self, *, limit: float, t: np.ndarray, x_ref: np.ndarray) -> None:
+    def __init__(self, *, limit: float, t: np.ndarray, x_ref: np.ndarray, envelope=None) -> None:
         self.limit, self.t, self.x_ref = limit, t, x_ref
+        self.envelope = envelope if envelope is not None and envelope.active else None  # sim.envelope.TrackingEnvelope
 
-    def check(self, x: np.ndarray, first: int) -> tuple[int, Event] | None:
+    def check(self, x: np.ndarray, first: int, d: np.ndarray | None = None) -> tuple[int, Event] | None:
         """Check samples ``first, first + 1, ...`` with positions ``x`` (k, B, n, A).
 
         Returns
@@ -135,7 +137,7 @@ class DivergenceGuard:
         worst = np.max(np.abs(error.reshape(len(error), -1)), axis=1)
         bad = np.flatnonzero(~(worst <= self.limit))  # NaN compares False: caught too
         if bad.size == 0:
-            return None
+            return self.envelope.check(x, d, first) if self.envelope is not None and d is not None else None
         at = first + int(bad[0])
         if np.isfinite(worst[bad[0]]):
             text = f"diverged: tracking error {worst[bad[0]]:.3g} m exceeds metrics.divergence_limit = {self.limit} m"
@@ -192,7 +194,7 @@ class Schedule:
 
 
 def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref: np.ndarray, metrics: MetricsAccumulator,
-             stride: int = 1, divergence_limit: float, events: list[Event] | None = None,
+             stride: int = 1, divergence_limit: float, events: list[Event] | None = None, envelope=None,
              progress: Callable[[int], None] | None = None, should_stop: Callable[[], str | None] | None = None,
              bodies: BodyGuard | None = None) -> LoopOutput:
     """Run ``controller`` on ``plant`` for ``len(schedule.modes) - 1`` hold intervals.
@@ -208,6 +210,8 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
         Each team's reference position at each sample.
     events : list of Event, optional
         Events to start with.
+    envelope : TrackingEnvelope, optional
+        Also cut a team beyond its certificate's envelope (:mod:`consensus_mj.sim.envelope`).
     progress : callable, optional
         Called with the number of samples done after each block.
     should_stop : callable, optional
@@ -234,7 +238,7 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
     has_heading = plant.headings() is not None
     buffer = SampleBuffer(controller, n_samples=n_steps + 1, stride=stride, headings=has_heading, metrics=metrics, t=t,
                           x_ref=x_ref, bodies=bodies)
-    guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref)
+    guard = DivergenceGuard(limit=divergence_limit, t=t, x_ref=x_ref, envelope=envelope)
     events = list(events or [])
     events.append(Event(0.0, EventKind.START, f"start in topology mode {schedule.names[modes[0]]!r}"))
     limits = getattr(plant, "actuator_limits", None)
@@ -247,8 +251,9 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
         state.status, state.interrupted_by = RunStatus.INTERRUPTED, stop.signal_name
         events.append(Event(float(t[max(state.done - 1, 0)]), EventKind.INTERRUPTED, f"interrupted by {stop.signal_name}"))
     except Exception as error:  # noqa: BLE001 - keep what was simulated, report the cause
-        state.status = RunStatus.ERROR
-        events.append(Event(float(t[max(state.done - 1, 0)]), EventKind.ERROR, f"error: {type(error).__name__}: {error}"))
+        state.status, state.failure = RunStatus.ERROR, error
+        what = str(error) if isinstance(error, ConsensusError) else f"{type(error).__name__}: {error}"
+        events.append(Event(float(t[state.sample]), EventKind.ERROR, f"error: {what}"))  # the sample it failed at
     wall = time.perf_counter() - started
     if state.done > buffer.start:  # (a cut never reaches behind a flush: flushing follows a check)
         buffer.flush(state.done - buffer.start, final=True)
@@ -257,7 +262,7 @@ def run_loop(controller: Controller, plant: Plant, *, schedule: Schedule, x_ref:
     index, arrays = buffer.result()
     return LoopOutput(index=index, arrays=arrays, metrics=metrics, status=state.status, events=events,
                       interrupted_by=state.interrupted_by, samples=state.done, wall_time_s=wall, saturation=saturation,
-                      bodies=bodies)
+                      bodies=bodies, failure=state.failure)
 
 
 @dataclass
@@ -267,6 +272,8 @@ class _LoopState:
     interrupted_by: str | None = None
     checked: int = 0  # samples vouched for by the divergence and warning checks
     done: int = 0  # samples completely taken
+    sample: int = 0  # the sample being taken
+    failure: Exception | None = None
     saturation: SaturationCounter | None = None
 
 
@@ -282,7 +289,7 @@ def _steps(controller, plant, buffer: SampleBuffer, guard: DivergenceGuard, stat
     report = getattr(plant, "body_report", None)
     u = None
     for k in range(n_steps + 1):
-        j = k - buffer.start
+        state.sample, j = k, k - buffer.start
         if k and modes[k] != modes[k - 1]:
             events.append(Event(float(t[k]), EventKind.SWITCH, f"switch to topology mode {names[modes[k]]!r}"))
         y = positions()
@@ -351,7 +358,7 @@ def _check(plant, buffer: SampleBuffer, guard: DivergenceGuard, state: _LoopStat
         events.append(Event(float(t[state.checked - 1]) if state.checked else 0.0, EventKind.DIVERGED, f"diverged: {warning}"))
         return True
     lo = state.checked - buffer.start
-    cut = guard.check(buffer.z[lo : j + 1], state.checked)  # what the law tracks (the formation frame)
+    cut = guard.check(buffer.z[lo : j + 1], state.checked, buffer.d[lo : j + 1])  # what the law tracks (formation frame)
     if cut is not None:
         state.status, (state.done, event) = RunStatus.DIVERGED, cut
         events.append(event)

@@ -330,6 +330,7 @@ class RunResult:
     status : RunStatus
     interrupted_by : "SIGINT" / "SIGTERM" when interrupted
     metrics : RunMetrics
+    failure : the exception that ended a run of status ``error`` (None otherwise)
     """
 
     t: np.ndarray
@@ -350,6 +351,7 @@ class RunResult:
     u_nominal: np.ndarray | None = None  # (T, n, A) the commands before the safety filter (runs that filter)
     contact_t: np.ndarray | None = None  # (K,) start of each control period with a contact [s]
     filter_t: np.ndarray | None = None  # (K,) start of each control period in which the filter changed a command [s]
+    failure: Exception | None = None  # what ended a run of status error (UserCodeError: the user's law; exit 2)
 
     @property
     def dobc(self) -> bool:

@@ -178,15 +178,26 @@ def _array_schema(ranks: tuple[int, ...], bound: float) -> dict:
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=float, copy=True)
-    array.setflags(write=False)
-    return array
+    """A float copy over an immutable bytes object: read-only for good (``setflags(write=True)`` raises)."""
+    array = np.ascontiguousarray(array, dtype=float)
+    return np.frombuffer(array.tobytes(), dtype=float).reshape(array.shape)
+
+
+def _frozen(value: np.ndarray) -> bool:
+    """One of this module's own arrays (:func:`_readonly`): checked when it was made and unchangeable since."""
+    return not value.flags.writeable and isinstance(value.base, bytes) and value.dtype == np.float64
 
 
 def _to_array(value: Any, ranks: tuple[int, ...], bound: float) -> np.ndarray:
-    """A finite numeric array of one of ``ranks``, entries within ``+-bound`` (read-only)."""
-    if isinstance(value, np.ndarray):  # a settled value copied by model_copy: already checked
-        return value
+    """A finite numeric array of one of ``ranks``, entries within ``+-bound`` (read-only).
+
+    An array of ours (a settled value copied by ``model_copy``) is kept; any other array (the Python API's) is
+    checked like the list it holds.
+    """
+    if isinstance(value, np.ndarray):
+        if _frozen(value):
+            return value
+        value = value.tolist()
     want = " or ".join(f"{r}-D" for r in ranks)
     deepest = max(ranks)
     if not isinstance(value, list):
@@ -595,8 +606,8 @@ class TurbulenceTable(_Table):
     model_config = ConfigDict(title="turbulence")
     kind: Literal["turbulence"] = Field(description="'turbulence'")
     intensity: Gain = Field(description="standard deviation of each axis of d [m/s] in (0, 1e6]")
-    length_scale: Gain = Field(description="correlation length L [m] in (0, 1e6]: d at two points r apart is "
-                                           "correlated by exp(-|r| / L)")
+    length_scale: float = Field(ge=1e-3, le=1e6, description="correlation length L [m] in [1e-3, 1e6]: d at two "
+                                "points r apart is correlated by exp(-|r| / L) (shorter: frequencies beyond any float)")
     mean_speed: float = Field(default=0.0, ge=0.0, le=1e6, description="speed [m/s] in [0, 1e6] at which the frozen "
                               "field is advected along direction (an agent at rest sees correlation time L / mean_speed)")
     direction: _DIRECTION = None
@@ -608,7 +619,7 @@ class GustTable(_Table):
     model_config = ConfigDict(title="gust")
     kind: Literal["gust"] = Field(description="'gust'")
     amplitude: Value = Field(description="peak of each gust [m/s], within +-1e6")
-    duration: Gain = Field(description="length of each gust [s] in (0, 1e6]")
+    duration: float = Field(ge=1e-6, le=1e6, description="length of each gust [s] in [1e-6, 1e6]")
     times: tuple[Time, ...] = Field(min_length=1, max_length=MAX_WIND_EVENTS, description="start of each gust [s] in [0, 1e6]",
                                     json_schema_extra={"expect": "an array of start times"})
     direction: _DIRECTION = None
@@ -919,6 +930,10 @@ class Sweep(_Table):
         return {k: tuple(v) for k, v in value.items()}
 
 
+# Keys a scorecard variant may not set: they choose the law its row is labelled with.
+ROW_LAW_KEYS = ("controller.law", "controller.object", "observer.enabled")
+
+
 class Scorecard(_Table):
     """``[scorecard]``: what ``consensus-mj scorecard`` runs (each law against each named disturbance, the same seeds)."""
 
@@ -936,7 +951,21 @@ class Scorecard(_Table):
                     "{ \"observer.W\" = [[0, 2.4], [-2.4, 0]] }); they add to, or replace, the derived ones "
                     "(exosystem, mismatch, turbulence, gust: docs/robustness.md)")
 
-    _lists = field_validator("laws", "disturbances", mode="before")(classmethod(lambda cls, v: _tuple(v)))
+    _lists = field_validator("disturbances", mode="before")(classmethod(lambda cls, v: _tuple(v)))
+
+    @field_validator("laws", mode="before")
+    @classmethod
+    def _law_names(cls, value: Any) -> Any:
+        """Law names as controller.law takes them (a tuple field's strings are not coerced to the enumeration)."""
+        if not isinstance(value, (list, tuple)):
+            return value
+        names = [k.value for k in LawKind]
+        for i, v in enumerate(value):
+            if not isinstance(v, str) or v not in names:
+                fail(f"[{i}]", f"expected a law among {', '.join(names)}, got {describe(v)}")
+        if len(set(value)) != len(value):
+            fail("", f"expected distinct laws, got {list(value)}")
+        return tuple(LawKind(v) for v in value)
 
     @field_validator("variants", mode="before")
     @classmethod
@@ -951,6 +980,9 @@ class Scorecard(_Table):
             for key in table:
                 if not re.fullmatch(KEY_PATTERN, key) or key.split(".")[0] in ("seed", "scorecard"):
                     fail(f".{name}.{key}", "expected a key path of the file format such as observer.W (not seed or scorecard)")
+                if key in ROW_LAW_KEYS or key == "controller" or key == "observer":
+                    fail(f".{name}.{key}", "a disturbance may not change the law of its row (controller.law, "
+                                           "controller.object, observer.enabled are the row's: --laws)")
         return value
 
 
