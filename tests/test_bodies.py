@@ -73,7 +73,9 @@ def test_the_filter_keeps_every_pair_apart_at_every_physics_step_and_without_it_
     on = _swap(True)
     off = _swap(False)
     s_on, s_off = on.metrics.safety, off.metrics.safety
-    assert s_on.measured_at == "physics steps" and s_off.measured_at == "physics steps"
+    # With the filter, the claim is checked at every physics step; without it, contacts at every control sample.
+    assert s_on.measured_at == "physics steps" and s_off.measured_at == "control samples"
+    assert s_off.contact_source == "mujoco contacts"
     # The claim: no two centres closer than safety.radius (0.35 m) at any physics step, so no contact.
     assert s_on.min_clearance + 2 * s_on.footprint_radius >= s_on.radius
     assert s_on.contact_periods == 0 and s_on.filter_active_periods > 0 and s_on.infeasible_steps == 0

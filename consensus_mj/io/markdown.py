@@ -23,6 +23,7 @@ from ..sim.proof import LAW_TITLES, continuous_text, fmt_bound, network_text, ve
 from ..sim.results import RunMetrics, RunResult, rms_ratio
 from ..spec.schema import Scenario
 from .recording_network import network_account
+from .report import bodies_lines
 from .scene import GraphFacts
 
 __all__ = ["LAW_NAMES", "summary_markdown", "conditions_markdown", "verdict_summary", "quantity", "SHOWN_MODES",
@@ -229,9 +230,19 @@ def summary_markdown(scenario: Scenario, result: RunResult, certificate: Certifi
         f"**Verdict:** {verdict_summary(certificate)}{_coverage_note(certificate)} (details: Conditions)", "",
         *([actuators, ""] if actuators else []),
         *([f"**Network:** {network_account(m.network).removeprefix('network: ')}", ""] if m.network is not None else []),
+        *_scope_lines(m),
         *[f"- {note}" for note in notes],
     ]
     return "\n".join(lines)
+
+
+def _scope_lines(m: RunMetrics) -> list[str]:
+    """The run's bodies (clearance, contacts, the filter), what the certificate does not model, and what acted."""
+    shown = bodies_lines(m)
+    lines = ["**Bodies and scope:**", "", *[f"- {line}" for line in shown], ""] if shown else []
+    if m.verdict is not None and m.verdict.uncovered:
+        lines += ["**Not modelled by the certificate:** " + "; ".join(u["text"] for u in m.verdict.uncovered), ""]
+    return lines
 
 
 def compare_markdown(runs: Sequence[tuple[str, RunMetrics]]) -> str:

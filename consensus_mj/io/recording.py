@@ -45,6 +45,7 @@ A comparison adds ``compare/summary`` (the improvement and both rms),
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import subprocess
 import sys
@@ -681,6 +682,13 @@ def _touching_points(result: RunResult, shape: RobotShape, axes: Sequence[str]) 
     return result.t[rows][near], mid[near]
 
 
+def _formation_frame(result: RunResult) -> RunResult:
+    """What the error plots draw: a formation run's positions moved by its offsets onto the leader (``x - delta``)."""
+    if result.target is None:
+        return result
+    return dataclasses.replace(result, x=result.x - result.target + result.x_ref[:, None, :])
+
+
 def _bodies_plots(log: _Logger, result: RunResult) -> None:
     """The team's smallest clearance over time (at BODY_RATE_HZ), and when the filter acted and robots touched."""
     safety = result.metrics.safety
@@ -688,8 +696,8 @@ def _bodies_plots(log: _Logger, result: RunResult) -> None:
         return
     frames = _frames(result.t, BODY_RATE_HZ)
     distance, _, _ = nearest_pairs(result.x[frames])
-    clearance = np.full(len(result.t), np.nan)
-    clearance[frames] = distance - 2 * safety.footprint_radius
+    # Measured at BODY_RATE_HZ, drawn as a line through those samples (the run's own minimum is in the summary).
+    clearance = np.interp(result.t, result.t[frames], distance - 2 * safety.footprint_radius)
     floor = 0.0 if safety.radius is None else safety.radius - 2 * safety.footprint_radius
     values = np.column_stack([clearance, np.zeros(len(result.t)), np.full(len(result.t), floor)])
     log.series("plots/bodies/clearance", values, colors=[_rgba(PERCENTILE_COLORS[0]), _rgba(LIMIT_COLOR), _rgba(BAND_COLOR)],
@@ -1074,9 +1082,10 @@ def log_run(rec: rr.RecordingStream, setup: Setup, run: RecordedRun, *, title: s
     _comm(log, setup, result)
     if len(result.t):
         _world(log, setup, result, shape, scale)
+        tracked = _formation_frame(result)
         for a, axis in enumerate(s.axes):
-            _axis_plots(log, setup, result, a, axis)
-        _team_plots(log, setup, result)
+            _axis_plots(log, setup, tracked, a, axis)
+        _team_plots(log, setup, tracked)
         _effort_plots(log, setup, result, shape)
         _bodies_plots(log, result)
         if has_impairments(setup):

@@ -255,14 +255,14 @@ def summary_text(result: RunResult) -> str:
         [f"rms |d - dhat| after {w:g} s [m/s]", fmt_number(dist.rms_estimation_error_after_transient),
          *[fmt_number(dist.per_axis_rms_estimation_error[a]) for a in m.axes]],
         [f"settling time ({tr.settling_tolerance:g} m) [s]", fmt_number(tr.settling_time, ".2f"), *["" for _ in m.axes]],
-        ["rms |x - x0| after settling [m]", fmt_number(tr.rms_after_settling), *["" for _ in m.axes]],
+        [f"rms |{error}| after settling [m]", fmt_number(tr.rms_after_settling), *["" for _ in m.axes]],
     ]
     law = LAW_NAMES[m.law]
     lines = [f"{m.scenario}: plant {m.plant.value}, {law}, seed {m.seed}, {m.agents} agents, status {m.status.value}"]
     lines += ["  " + line for line in table(["", "all", *m.axes], rows, align="<" + ">" * (1 + len(m.axes))).splitlines()]
     if len(m.axes) > 1 and tr.rms_after_transient is not None:
-        lines.append(f"  (rms over agents and axes, per coordinate: the rms of the distance |x_i - x0| is "
-                     f"{tr.rms_after_transient * math.sqrt(len(m.axes)):.4f} m)")
+        lines.append(f"  (rms over agents and axes, per coordinate: the rms of the distance |{error.replace('x', 'x_i', 1)}| "
+                     f"is {fmt_number(tr.rms_after_transient * math.sqrt(len(m.axes)))} m)")
     steps = f"{m.control_steps} control steps" + (f", {m.physics_steps} physics steps" if m.physics_steps is not None else "")
     rtf = fmt_number(m.real_time_factor, ".0f")
     lines.append(f"  {steps}, wall {m.wall_time_s:.2f} s ({rtf}x real time)")

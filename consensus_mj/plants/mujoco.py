@@ -503,7 +503,8 @@ class ActuatorLimits:
 class BodyWatch:
     """Smallest centre distance and robot-robot contacts of ``B`` teams of ``n`` robots, physics step by step."""
 
-    def __init__(self, model, body_ids: np.ndarray, teams: int, size: int) -> None:
+    def __init__(self, model, body_ids: np.ndarray, teams: int, size: int, *, every_step: bool = True) -> None:
+        self.every_step = every_step
         root = model.body_rootid
         agent = np.full(model.nbody, -1, dtype=np.int64)
         agent[np.asarray(body_ids)] = np.arange(len(body_ids))
@@ -724,12 +725,21 @@ class MujocoPlant:
         between two physics steps.
         """
         model, data, step, out = self.model, self.data, mujoco.mj_step, self._wind_out
-        if self._watch is not None:  # clearance and contacts at every physics step: one step at a time
+        if self._watch is not None and self._watch.every_step:  # clearance and contacts at every physics step
             for force in forces:
                 out.set(force)
                 step(model, data)
                 self._watch.observe(self.positions(), data)
             return
+        if self._watch is not None:  # at the end of the hold: after whichever path steps it
+            self._hold_steps(forces)
+            self._watch.observe(self.positions(), data)
+            return
+        self._hold_steps(forces)
+
+    def _hold_steps(self, forces: np.ndarray) -> None:
+        """The hold's physics steps by the fastest path (see :attr:`hold_path`)."""
+        model, data, step, out = self.model, self.data, mujoco.mj_step, self._wind_out
         if self.hold_path == "rollout":
             self._stepper.applied[...] = forces
             self._stepper.hold()
@@ -750,14 +760,15 @@ class MujocoPlant:
 
     _watch: "BodyWatch | None" = None
 
-    def watch_bodies(self) -> None:
-        """From now on, record the smallest centre distance and the robot-robot contacts at every physics step.
+    def watch_bodies(self, *, every_step: bool = True) -> None:
+        """From now on, record the smallest centre distance and the robot-robot contacts (MuJoCo's contact list).
 
-        The holds are then stepped one physics step at a time (the same bits
-        as every other path). Read with :meth:`body_report`.
+        ``every_step``: at every physics step (the holds are then stepped one
+        physics step at a time, the same bits as every other path); else at
+        the end of each hold. Read with :meth:`body_report`.
         """
         B, n, _ = self.batch
-        self._watch = BodyWatch(self.model, self.body_ids, B, n)
+        self._watch = BodyWatch(self.model, self.body_ids, B, n, every_step=every_step)
 
     def body_report(self) -> tuple | None:
         """Since the last call: per team the smallest centre distance (B,), its pair (B,), (B,), whether robots

@@ -62,11 +62,11 @@ def body_results(p, out, b: int, *, tracking: TrackingMetrics, saturation: Satur
         if team.first_infeasible >= 0:
             events.append(Event(float(team.first_infeasible * h), EventKind.WARNING,
                                 f"warning: safety filter infeasible in {team.infeasible} control period(s): those robots "
-                                "braked (command 0), first"))
+                                "braked (command 0)"))
         if team.first_deadlock >= 0:
             events.append(Event(float(team.first_deadlock * h), EventKind.WARNING,
                                 f"warning: deadlock: {team.deadlocked} robot(s) held by the safety filter for more than 1 s "
-                                f"with their formation error above {s.metrics.settling_tolerance:g} m, the first"))
+                                f"with their formation error above {s.metrics.settling_tolerance:g} m"))
         safety = SafetyMetrics(
             footprint_radius=guard.footprint,
             min_clearance=None if not np.isfinite(team.min_distance) else float(team.min_distance),

@@ -321,11 +321,11 @@ def execute_batch(batch: Sequence[Prepared], *, plant: Plant | None = None, read
     if bodies.design is not None and getattr(controller, "state", None) is not None and p_law_applied(batch) is not None:
         bodies.applied_input = p_law_applied(batch)
     physical = bodies.design is not None or (s.plant.kind == PlantKind.MUJOCO and s.plant.contacts and s.agents > 1)
-    if physical:
+    if physical:  # the filter's claim is checked at every physics step; contacts alone at each control sample
         watch = getattr(plant, "watch_bodies", None)
         if watch is not None:
-            watch()
-            bodies.watched = True
+            watch(every_step=bodies.design is not None)
+            bodies.watched = bodies.design is not None
     h = float(s.controller.control_period)
     # The tracking envelope rests on the certificate: not for a loop that a filter or contact forces may leave.
     envelope = TrackingEnvelope([envelope_terms(p.certificate, h=h, impaired=p.loop.network.active or physical)

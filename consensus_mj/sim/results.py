@@ -184,8 +184,8 @@ class SafetyMetrics:
 
     ``min_clearance`` is the smallest centre distance minus twice the
     footprint radius (negative: the shells overlap), measured where
-    ``measured_at`` says (every physics step on MuJoCo when the robots are
-    bodies or filtered, else every control sample). ``contact_periods``
+    ``measured_at`` says (every physics step on MuJoCo when a safety filter
+    runs, else every control sample). ``contact_periods``
     counts the control periods with a robot-robot contact: from MuJoCo's
     contact list when ``plant.contacts`` is on, else the periods in which two
     shells overlap (no contact force then: the robots pass through each other).
