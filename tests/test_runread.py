@@ -67,7 +67,7 @@ CORRUPTIONS = {
     "status not a run status": (lambda run: _set(run, status="finished"),
                                 "metrics.json: status: expected one of ok, diverged, interrupted, error, got 'finished'"),
     "plant not a plant kind": (lambda run: _set(run, plant="gazebo"), "metrics.json: plant: expected one of ideal, mujoco, got 'gazebo'"),
-    "law not a law": (lambda run: _set(run, law="pid"), "metrics.json: law: expected one of dobc, law7, eso, pi, python, got 'pid'"),
+    "law not a law": (lambda run: _set(run, law="pid"), "metrics.json: law: expected one of dobc, law7, eso, pi, imp, python, got 'pid'"),
     "law contradicts dobc": (lambda run: _set(run, law="law7"), "metrics.json: law: 'law7' contradicts dobc = true"),
     "tracking not an object": (lambda run: _set(run, tracking=[1]), "metrics.json: tracking: expected an object, got list"),
     "trajectory not a zip": (lambda run: (run / "trajectory.npz").write_bytes(b"PK\x03\x04 garbage"), "trajectory.npz: cannot read trajectory"),
