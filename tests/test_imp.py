@@ -134,7 +134,9 @@ def _paper_with(tmp_path, controller: dict, observer: dict | None = None):
     ({"imp_poles": [-1.0, 0.5]}, None, "controller.imp_poles: expected poles in the open left half plane, got [-1, 0.5]"),
     ({"imp_poles": [-1.0, -1.0]}, None, "controller.imp_poles: expected distinct poles"),
     ({"imp_poles": [[-1.0, 1.0], [-2.0, 0.0]]}, None, "controller.imp_poles: expected poles closed under complex conjugation"),
-    ({}, {"W": [[0.0, 1.0], [0.0, 0.0]], "K": [-1.0, -1.0]}, "controller.law: 'imp': the observer's W has an eigenvalue at 0"),
+    # (a simple eigenvalue at 0: a Jordan block there is refused before, as a growing mode of W)
+    ({}, {"W": [[0.0, 0.0], [1.0, -1.0]], "C": [1.0, 1.0], "K": [-2.0, 0.0]},
+     "controller.law: 'imp': the observer's W has an eigenvalue at 0"),
     ({}, {"C": [0.0, 0.0]}, "controller.imp_poles: (W, C) of the observer's model is not observable"),
 ])
 def test_a_bad_imp_design_table_is_one_line_exit_2(tmp_path, capsys, controller, observer, words):

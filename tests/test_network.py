@@ -253,7 +253,10 @@ def test_a_loss_sweep_packed_or_not_has_the_rows_of_the_single_runs(tmp_path):
                             max_abs_after_transient=m.tracking.max_abs_after_transient,
                             settling_time=m.tracking.settling_time,
                             rms_estimation_error=m.disturbance.rms_estimation_error_after_transient,
-                            dobc_improvement=None, control_energy=m.control_energy)
+                            dobc_improvement=None, control_energy=m.control_energy,
+                            rms_after_settling=m.tracking.rms_after_settling, min_clearance=m.safety.min_clearance,
+                            contact_periods=float(m.safety.contact_periods),
+                            filter_active_fraction=m.safety.filter_active_fraction, deadlocks=float(m.safety.deadlocks))
         assert rows([row]) == rows([as_written(expected)])
 
 

@@ -144,7 +144,7 @@ def test_render_refuses_a_corrupt_run_directory_in_one_line(good_run, tmp_path):
 def test_a_sweep_directory_is_plotted_and_a_foreign_one_refused(tmp_path):
     pytest.importorskip("matplotlib")
     from consensus_mj.io.sweepout import ADDED_0_4, columns
-    
+
     sweep = tmp_path / "sweep"
     sweep.mkdir()
     # A sweep of 0.3 (none of the columns added in 0.4): gamma, seed, status, the five metrics, wall_time_share_s.
@@ -167,7 +167,7 @@ def test_plot_checks_every_row_of_a_sweep_and_says_when_it_is_unfinished(tmp_pat
     pytest.importorskip("matplotlib")
     from consensus_mj.cli import main
     from consensus_mj.io.sweepout import ADDED_0_4, columns
-    
+
     sweep = tmp_path / "sweep"
     sweep.mkdir()
     head = ",".join(c for c in columns(["controller.gamma"], False) if c not in ADDED_0_4)  # a sweep of 0.3
@@ -178,7 +178,7 @@ def test_plot_checks_every_row_of_a_sweep_and_says_when_it_is_unfinished(tmp_pat
     (sweep / "runs.csv").write_text(head + "\n")
     assert main(["plot", str(sweep)]) == 2
     assert "runs.csv: no rows yet: nothing to plot" in capsys.readouterr().err
-    (sweep / "runs.csv").write_text(head + "\n1.0,1,ok,yes,0.1,0.2,3,0.01,0.5,0.09,0.2\n")
+    (sweep / "runs.csv").write_text(head + "\n1.0,1,ok,0.1,0.2,3,0.01,0.5,0.2\n")
     assert main(["plot", str(sweep)]) == 0
     err = capsys.readouterr().err
     assert "an unfinished sweep (it has no summary.json): plotting its 1 row(s)" in err, err

@@ -39,7 +39,7 @@ def test_a_scorecard_whose_cells_are_all_refused_never_writes_into_a_foreign_dir
     assert (foreign / "scorecard.csv").read_text() == "my own table\n" and sorted(os.listdir(foreign)) == ["scorecard.csv"]
     fresh = tmp_path / "card"
     assert main(["scorecard", str(path), "--seeds", "1", "--workers", "1", "--out", str(fresh)]) == 0
-    assert (fresh / "scorecard.csv").read_text().count("\n") == 17  # the header and 16 cells, each with runs = 0
+    assert (fresh / "scorecard.csv").read_text().count("\n") == 21  # the header and 20 cells (5 laws), each with runs = 0
 
 
 @pytest.mark.parametrize("junit", ["card/runs.csv", "card/scorecard.csv", "card/summary.json", "card"])
@@ -87,7 +87,7 @@ def test_a_scorecard_of_a_million_seeds_or_under_a_file_is_refused_at_once(tmp_p
     assert main(["scorecard", str(path), "--seeds", "1-1000000", "--out", str(tmp_path / "card")]) == 2
     assert time.monotonic() - started < 10.0
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--seeds: 16 cells x 1000000 seeds is 16000000 runs, at most 100000" in err
+    assert err.count("\n") == 1 and "--seeds: 20 cells x 1000000 seeds is 20000000 runs, at most 100000" in err
     (tmp_path / "afile").write_text("")
     assert main(["scorecard", str(path), "--seeds", "1", "--workers", "1", "--out", str(tmp_path / "afile" / "sub")]) == 2
     assert capsys.readouterr().err.strip().endswith("afile/sub: " + str(tmp_path / "afile") + " is not a directory")

@@ -53,4 +53,4 @@ def test_the_documented_scorecard_laws_list_is_taken_and_a_wrong_one_named(tmp_p
     bad = _write(tmp_path, BASE + '\n[scorecard]\nlaws = ["dobc", "pid"]\n')
     assert main(["scorecard", str(bad), "--out", str(tmp_path / "card")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "scorecard.laws[1]: expected a law among dobc, law7, eso, pi, python, got" in err
+    assert err.count("\n") == 1 and "scorecard.laws[1]: expected a law among dobc, law7, eso, pi, imp, python, got" in err

@@ -238,11 +238,10 @@ def summary_markdown(scenario: Scenario, result: RunResult, certificate: Certifi
 
 def _scope_lines(m: RunMetrics) -> list[str]:
     """The run's bodies (clearance, contacts, the filter), what the certificate does not model, and what acted."""
-    shown = bodies_lines(m)
-    lines = ["**Bodies and scope:**", "", *[f"- {line}" for line in shown], ""] if shown else []
+    shown = bodies_lines(m)  # one bullet, before the display notes' (the pane is read without scrolling)
     if m.verdict is not None and m.verdict.uncovered:
-        lines += ["**Not modelled by the certificate:** " + "; ".join(u["text"] for u in m.verdict.uncovered), ""]
-    return lines
+        shown.append("not modelled by the certificate: " + "; ".join(u["text"] for u in m.verdict.uncovered))
+    return [f"- {'; '.join(shown)}"] if shown else []
 
 
 def compare_markdown(runs: Sequence[tuple[str, RunMetrics]]) -> str:
