@@ -132,11 +132,15 @@ class BodyGuard:
         self._offsets = self.formation.at(k * self.h)
         return y - self._offsets
 
+    def nominal(self, k: int, u_law: np.ndarray) -> np.ndarray:
+        """The law's command plus the formation's feedforward (the offsets' mean velocity over the hold from ``k``)."""
+        if self.formation is None:
+            return u_law
+        return u_law + self.formation.hold_velocity(k * self.h, self.h, self._offsets)
+
     def command(self, k: int, y: np.ndarray, u_law: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nominal command (law + feedforward) and the one applied (filtered) for the hold from sample ``k``."""
-        nominal = u_law
-        if self.formation is not None:
-            nominal = u_law + self.formation.hold_velocity(k * self.h, self.h, self._offsets)
+        nominal = self.nominal(k, u_law)
         if self.design is None:
             return nominal, nominal
         sensed = y if not self.noise else y + np.stack([g.normal(0.0, self.noise, y.shape[1:]) for g in self._rng])
@@ -164,10 +168,9 @@ class BodyGuard:
         r.deadlocked += stuck
         r.first("first_deadlock", stuck > 0, k)
 
-    @property
-    def teams(self) -> list[TeamBodies]:
-        """Each team's record."""
-        return [self.record.team(b) for b in range(len(self.record.min_distance))]
+    def team(self, b: int) -> TeamBodies:
+        """Team ``b``'s record."""
+        return self.record.team(b)
 
     def observe(self, k: int, y: np.ndarray, watched: tuple | None) -> None:
         """Clearance and contacts of the hold that ended at sample ``k`` (``y`` its positions, ``watched`` the plant's report)."""

@@ -46,7 +46,7 @@ def body_results(p, out, b: int, *, tracking: TrackingMetrics, saturation: Satur
     safety = None
     contact_t = filter_t = None
     if guard is not None:
-        team = guard.teams[b]
+        team = guard.team(b)
         watched = guard.watched
         mujoco = s.plant.kind == PlantKind.MUJOCO
         contacts_on = mujoco and s.plant.contacts

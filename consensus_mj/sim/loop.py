@@ -330,8 +330,7 @@ def _body_command(bodies: BodyGuard, buffer: SampleBuffer, k: int, j: int, y, z,
     """
     law_u = controller.u
     if last:
-        applied = nominal = law_u if bodies.formation is None else law_u + bodies.formation.hold_velocity(
-            k * bodies.h, bodies.h)
+        applied = nominal = bodies.nominal(k, law_u)
     else:
         nominal, applied = bodies.command(k, y, law_u, z)
         told = bodies.applied_input

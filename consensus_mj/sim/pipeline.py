@@ -318,7 +318,7 @@ def execute_batch(batch: Sequence[Prepared], *, plant: Plant | None = None, read
                         control_period=float(s.controller.control_period))
     stride = s.record_stride if store else s.n_control_steps() + 1
     bodies = body_guard(batch, x_ref)
-    if bodies.design is not None and getattr(controller, "state", None) is not None and p_law_applied(batch) is not None:
+    if bodies.design is not None and getattr(controller, "state", None) is not None:
         bodies.applied_input = p_law_applied(batch)
     physical = bodies.design is not None or (s.plant.kind == PlantKind.MUJOCO and s.plant.contacts and s.agents > 1)
     if physical:  # the filter's claim is checked at every physics step; contacts alone at each control sample
